@@ -1,0 +1,290 @@
+//! Task-space volume (spec section 6).
+//!
+//! With a full `phi_p` range the workspace is a solid of revolution about
+//! base z, so its volume is `∫∫ 2π r dr dz` over the reachable region of the
+//! half-plane `(r, z)`. The region is rasterised on a grid of `cell_mm`:
+//!
+//! - `q_p` only shifts the tip along base z, so it is not sampled: each
+//!   filled shape is swept along z over the `q_p` range exactly;
+//! - free distal: for each sample of `(d_p, q_d)`, the tip's image of the
+//!   `(d_d, phi_d)` grid is a mesh of triangles, each filled (cell centres
+//!   inside) after the `q_p` sweep;
+//! - nested distal: the `(d_p, q_d)` grid, filled the same way.
+//!
+//! Filling triangles rather than marking sample points means the estimate
+//! does not depend on samples outnumbering cells; refining either converges.
+
+use crate::config::Robot;
+use crate::kinematics::Joints;
+use std::f64::consts::PI;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WorkspaceOptions {
+    /// Samples along each sampled joint.
+    pub samples_per_axis: usize,
+    pub cell_mm: f64,
+}
+
+impl Default for WorkspaceOptions {
+    fn default() -> Self {
+        Self {
+            samples_per_axis: 24,
+            cell_mm: 0.2,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WorkspaceVolume {
+    pub volume_cm3: f64,
+    /// Forward-kinematics evaluations.
+    pub samples: u64,
+    pub cell_mm: f64,
+    pub samples_per_axis: usize,
+    /// Cells of the `(r, z)` half-plane reached.
+    pub cells: u64,
+}
+
+/// A volume, and how much it moves when the sampling is refined.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WorkspaceReport {
+    pub volume: WorkspaceVolume,
+    /// Twice the samples per axis and half the cell.
+    pub refined: WorkspaceVolume,
+    /// `|refined - volume| / refined`.
+    pub relative_change: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum WorkspaceError {
+    #[error("the workspace is a solid of revolution only with a full phi_p range; this one is {width_deg:.1} degrees wide")]
+    PartialRotation { width_deg: f64 },
+    #[error("samples_per_axis = {0} is out of range: allowed 2 ... 512")]
+    Samples(usize),
+    #[error("cell_mm = {0} is out of range: allowed 0.01 ... 5 mm")]
+    Cell(f64),
+}
+
+struct Raster {
+    cell: f64,
+    nr: usize,
+    nz: usize,
+    z0: f64,
+    hit: Vec<bool>,
+    q_lo: f64,
+    q_hi: f64,
+}
+
+impl Raster {
+    /// Fills the triangle `(r, z)` swept along z by the `q_p` range.
+    fn fill(&mut self, t: [(f64, f64); 3]) {
+        let rmin = t.iter().map(|p| p.0).fold(f64::INFINITY, f64::min);
+        let rmax = t.iter().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max);
+        // cell centres r_c = (i + 0.5) cell
+        let i0 = ((rmin / self.cell) - 0.5).ceil().max(0.0) as usize;
+        let i1 = ((rmax / self.cell) - 0.5).floor();
+        if i1 < 0.0 {
+            return;
+        }
+        let i1 = (i1 as usize).min(self.nr - 1);
+        for i in i0..=i1 {
+            let rc = (i as f64 + 0.5) * self.cell;
+            let mut lo = f64::INFINITY;
+            let mut hi = f64::NEG_INFINITY;
+            for k in 0..3 {
+                let (a, b) = (t[k], t[(k + 1) % 3]);
+                let (ra, rb) = if a.0 <= b.0 { (a, b) } else { (b, a) };
+                if rc < ra.0 || rc > rb.0 {
+                    continue;
+                }
+                let z = if rb.0 - ra.0 > 1e-15 { ra.1 + (rc - ra.0) / (rb.0 - ra.0) * (rb.1 - ra.1) } else { ra.1.min(rb.1) };
+                let z2 = if rb.0 - ra.0 > 1e-15 { z } else { ra.1.max(rb.1) };
+                lo = lo.min(z.min(z2));
+                hi = hi.max(z.max(z2));
+            }
+            if lo > hi {
+                continue;
+            }
+            let (zl, zh) = (lo + self.q_lo, hi + self.q_hi);
+            let j0 = (((zl - self.z0) / self.cell) - 0.5).ceil().max(0.0) as usize;
+            let j1 = (((zh - self.z0) / self.cell) - 0.5).floor();
+            if j1 < 0.0 {
+                continue;
+            }
+            let j1 = (j1 as usize).min(self.nz - 1);
+            for j in j0..=j1 {
+                self.hit[i * self.nz + j] = true;
+            }
+        }
+    }
+}
+
+fn lin(r: crate::config::Range, n: usize, k: usize) -> f64 {
+    if n < 2 { r.mid() } else { r.min + r.width() * k as f64 / (n - 1) as f64 }
+}
+
+/// The volume for one sampling.
+///
+/// # Errors
+/// [`WorkspaceError`] for a partial `phi_p` range or options out of range.
+pub fn workspace_volume(robot: &Robot, opts: &WorkspaceOptions) -> Result<WorkspaceVolume, WorkspaceError> {
+    let jr = &robot.joints;
+    let width = jr.phi_p_rad.width();
+    if width < 2.0 * PI - 1e-9 {
+        return Err(WorkspaceError::PartialRotation { width_deg: width.to_degrees() });
+    }
+    let n = opts.samples_per_axis;
+    if !(2..=512).contains(&n) {
+        return Err(WorkspaceError::Samples(n));
+    }
+    let cell = opts.cell_mm;
+    if !(0.01..=5.0).contains(&cell) {
+        return Err(WorkspaceError::Cell(cell));
+    }
+    let reach = jr.q_p_mm.max.abs().max(jr.q_p_mm.min.abs())
+        + jr.q_d_mm.max.max(0.0)
+        + robot.proximal.steerable_mm
+        + robot.distal.steerable_mm
+        + robot.tip_offset_mm
+        + 1.0;
+    let nr = (reach / cell).ceil() as usize;
+    let nz = (2.0 * reach / cell).ceil() as usize;
+    let mut raster = Raster {
+        cell,
+        nr,
+        nz,
+        z0: -reach,
+        hit: vec![false; nr * nz],
+        q_lo: jr.q_p_mm.min,
+        q_hi: jr.q_p_mm.max,
+    };
+    let mut samples = 0u64;
+    let tip_rz = |j: &Joints, samples: &mut u64| {
+        *samples += 1;
+        let p = robot.forward(j).tip_in_base();
+        (p.x.hypot(p.y), p.z)
+    };
+    let mut grid = vec![(0.0, 0.0); n * n];
+    let fill_grid = |raster: &mut Raster, grid: &[(f64, f64)]| {
+        for a in 0..n - 1 {
+            for b in 0..n - 1 {
+                let (p00, p01, p10, p11) = (grid[a * n + b], grid[a * n + b + 1], grid[(a + 1) * n + b], grid[(a + 1) * n + b + 1]);
+                raster.fill([p00, p01, p11]);
+                raster.fill([p00, p11, p10]);
+            }
+        }
+    };
+
+    // Free distal.
+    if jr.q_d_mm.max >= 0.0 {
+        let q_d = crate::config::Range::new(jr.q_d_mm.min.max(0.0), jr.q_d_mm.max);
+        for ip in 0..n {
+            for iq in 0..n {
+                for a in 0..n {
+                    for b in 0..n {
+                        let j = Joints {
+                            q_p_mm: 0.0,
+                            d_p_mm: lin(jr.d_p_mm, n, ip),
+                            phi_p_rad: 0.0,
+                            q_d_mm: lin(q_d, n, iq),
+                            d_d_mm: lin(jr.d_d_mm, n, a),
+                            phi_d_rad: lin(jr.phi_d_rad, n, b),
+                        };
+                        grid[a * n + b] = tip_rz(&j, &mut samples);
+                    }
+                }
+                fill_grid(&mut raster, &grid);
+            }
+        }
+    }
+    // Nested distal (phi_d = 0 and d_d forced).
+    if jr.q_d_mm.min < 0.0 {
+        let q_d = crate::config::Range::new(jr.q_d_mm.min, jr.q_d_mm.max.min(0.0));
+        let m = 4 * n;
+        let mut g = vec![(0.0, 0.0); m * m];
+        for a in 0..m {
+            for b in 0..m {
+                let j = robot.in_force(&Joints {
+                    d_p_mm: lin(jr.d_p_mm, m, a),
+                    q_d_mm: lin(q_d, m, b).min(-1e-12),
+                    ..Joints::default()
+                });
+                let dd_ok = jr.d_d_mm.contains(j.d_d_mm);
+                let p = if dd_ok { tip_rz(&j, &mut samples) } else { (f64::NAN, f64::NAN) };
+                g[a * m + b] = p;
+            }
+        }
+        for a in 0..m - 1 {
+            for b in 0..m - 1 {
+                let (p00, p01, p10, p11) = (g[a * m + b], g[a * m + b + 1], g[(a + 1) * m + b], g[(a + 1) * m + b + 1]);
+                if [p00, p01, p10, p11].iter().any(|p| p.0.is_nan()) {
+                    continue;
+                }
+                raster.fill([p00, p01, p11]);
+                raster.fill([p00, p11, p10]);
+            }
+        }
+    }
+
+    let mut volume_mm3 = 0.0;
+    let mut cells = 0u64;
+    for i in 0..nr {
+        let rc = (i as f64 + 0.5) * cell;
+        let count = raster.hit[i * nz..(i + 1) * nz].iter().filter(|&&h| h).count();
+        cells += count as u64;
+        volume_mm3 += 2.0 * PI * rc * cell * cell * count as f64;
+    }
+    Ok(WorkspaceVolume {
+        volume_cm3: volume_mm3 / 1000.0,
+        samples,
+        cell_mm: cell,
+        samples_per_axis: n,
+        cells,
+    })
+}
+
+/// The volume at `opts` and at twice the samples per axis and half the cell.
+///
+/// # Errors
+/// As [`workspace_volume`].
+pub fn workspace_report(robot: &Robot, opts: &WorkspaceOptions) -> Result<WorkspaceReport, WorkspaceError> {
+    let volume = workspace_volume(robot, opts)?;
+    let refined = workspace_volume(
+        robot,
+        &WorkspaceOptions {
+            samples_per_axis: opts.samples_per_axis * 2,
+            cell_mm: opts.cell_mm / 2.0,
+        },
+    )?;
+    Ok(WorkspaceReport {
+        volume,
+        refined,
+        relative_change: (refined.volume_cm3 - volume.volume_cm3).abs() / refined.volume_cm3,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn raster_fills_triangles_and_sweeps_them_along_z() {
+        // Sanity of the raster: a filled triangle's area times 2 pi r.
+        let mut r = Raster { cell: 0.1, nr: 200, nz: 400, z0: -20.0, hit: vec![false; 80000], q_lo: 0.0, q_hi: 0.0 };
+        r.fill([(5.0, 0.0), (15.0, 0.0), (5.0, 10.0)]);
+        let area: f64 = r.hit.iter().filter(|&&h| h).count() as f64 * 0.01;
+        assert!((area - 50.0).abs() < 1.5, "{area}");
+        // swept by q_p: a 10 x 10 triangle swept 5 mm adds a 10 x 5 strip
+        let mut s = Raster { q_hi: 5.0, hit: vec![false; 80000], ..r };
+        s.fill([(5.0, 0.0), (15.0, 0.0), (5.0, 10.0)]);
+        let area: f64 = s.hit.iter().filter(|&&h| h).count() as f64 * 0.01;
+        assert!((area - 100.0).abs() < 2.0, "{area}");
+    }
+
+    #[test]
+    fn partial_rotation_is_refused() {
+        let text = crate::config::DEFAULT_ROBOT_TOML.replace("phi_p_deg = [-180.0, 180.0]", "phi_p_deg = [-90.0, 90.0]");
+        let r = Robot::from_toml_str(&text).unwrap();
+        assert!(matches!(workspace_volume(&r, &WorkspaceOptions::default()), Err(WorkspaceError::PartialRotation { .. })));
+    }
+}

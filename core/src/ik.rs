@@ -250,7 +250,7 @@ impl IkSolver {
 
         for &(region, x0) in &primary {
             let b = step_box(self.bounds(region).expect("region has bounds"));
-            let a = self.lm(region, &x0, target, want_dir, &b, &mut evals);
+            let a = self.lm(region, &x0, target, want_dir, &b, !(small_step || limited), &mut evals);
             if self.meets(&a, want_dir) {
                 return self.finish(region, &a.x, target, IkStatus::Converged, evals, limited);
             }
@@ -261,7 +261,7 @@ impl IkSolver {
         if want_dir && (small_step || limited) {
             if let Some(b0) = best {
                 let b = step_box(self.bounds(b0.region).expect("region has bounds"));
-                let a = self.lm(b0.region, &b0.x, target, false, &b, &mut evals);
+                let a = self.lm(b0.region, &b0.x, target, false, &b, false, &mut evals);
                 if a.p_err <= self.options.position_tolerance_mm {
                     return self.finish(b0.region, &a.x, target, IkStatus::PositionOnly, evals, limited);
                 }
@@ -273,7 +273,7 @@ impl IkSolver {
         let mut tried: Vec<Attempt> = best.into_iter().collect();
         for &(region, x0) in restarts.iter().skip(skip) {
             let b = self.bounds(region).expect("region has bounds");
-            let a = self.lm(region, &x0, target, want_dir, b, &mut evals);
+            let a = self.lm(region, &x0, target, want_dir, b, true, &mut evals);
             if self.meets(&a, want_dir) {
                 return self.finish(region, &a.x, target, IkStatus::Converged, evals, limited);
             }
@@ -287,7 +287,7 @@ impl IkSolver {
             let mut best_pos: Option<Attempt> = None;
             for t in tried.iter().take(3) {
                 let b = step_box(self.bounds(t.region).expect("region has bounds"));
-                let a = self.lm(t.region, &t.x, target, false, &b, &mut evals);
+                let a = self.lm(t.region, &t.x, target, false, &b, !(small_step || limited), &mut evals);
                 if a.p_err <= self.options.position_tolerance_mm {
                     return self.finish(t.region, &a.x, target, IkStatus::PositionOnly, evals, limited);
                 }
@@ -360,41 +360,50 @@ impl IkSolver {
         self.robot.forward_with_jacobian_in(&j, region == Region::Nested)
     }
 
-    /// The fixed restarts, from the target's azimuth.
+    /// The fixed restarts: bending planes placed about the target's azimuth
+    /// `a` (the tip lies between the proximal plane and the distal one) and,
+    /// with a direction, about its azimuth `b`.
     fn restarts(&self, target: &IkTarget) -> Vec<(Region, Vector6<f64>)> {
         let t = target.tip_in_base;
-        let az = if t.x.hypot(t.y) > 1e-9 { t.y.atan2(t.x) } else { 0.0 };
-        let mut out = Vec::with_capacity(9);
+        let a = if t.x.hypot(t.y) > 1e-9 { t.y.atan2(t.x) } else { 0.0 };
+        let b_dir = target
+            .z_in_base
+            .filter(|z| z.x.hypot(z.y) > 1e-6)
+            .map_or(a, |z| z.y.atan2(z.x));
+        let turn = wrap(b_dir - a);
+        let mut out = Vec::with_capacity(12);
         if let Some(b) = self.free {
             let frac = |i: usize, f: f64| b[i].min + f * b[i].width();
-            let phi_p = |a: f64| b[joint::PHI_P].clamp(wrap(a));
-            let phi_d = |a: f64| b[joint::PHI_D].clamp(a);
+            let phi_p = |x: f64| b[joint::PHI_P].clamp(wrap(x));
+            let phi_d = |x: f64| b[joint::PHI_D].clamp(wrap(x));
+            // (q_p, d_p, phi_p, q_d, d_d, phi_d), fractions of each range
             let starts = [
-                (0.5, 0.5, 0.0, 0.25, 0.5, 0.0),
-                (0.5, 0.5, 0.0, 0.25, 0.5, FRAC_PI_2),
-                (0.5, 0.5, 0.0, 0.25, 0.5, -FRAC_PI_2),
-                (0.5, 0.7, 0.0, 0.25, 0.8, PI),
-                (0.5, 0.5, PI, 0.25, 0.9, PI),
-                (0.3, 0.15, 0.0, 0.5, 0.6, 0.0),
-                (0.7, 0.9, 0.0, 0.1, 0.2, 0.0),
+                (0.5, 0.5, a - 0.5 * turn, 0.25, 0.5, 2.0 * turn),
+                (0.5, 0.5, a, 0.25, 0.5, 0.0),
+                (0.5, 0.5, a - 0.25 * FRAC_PI_2, 0.25, 0.5, FRAC_PI_2),
+                (0.5, 0.5, a + 0.25 * FRAC_PI_2, 0.25, 0.5, -FRAC_PI_2),
+                (0.5, 0.7, a, 0.25, 0.8, PI),
+                (0.5, 0.5, a + PI, 0.25, 0.9, PI),
+                (0.3, 0.15, a - turn, 0.5, 0.6, 2.0 * turn),
+                (0.7, 0.9, a, 0.1, 0.2, turn),
+                (0.2, 0.3, a + 0.5 * PI, 0.6, 0.9, -0.75 * PI),
+                (0.2, 0.3, a - 0.5 * PI, 0.6, 0.9, 0.75 * PI),
             ];
-            for (qp, dp, dphi, qd, dd, phd) in starts {
-                out.push((
-                    Region::Free,
-                    Vector6::new(frac(0, qp), frac(1, dp), phi_p(az + dphi), frac(3, qd), frac(4, dd), phi_d(phd)),
-                ));
+            for (qp, dp, pp, qd, dd, pd) in starts {
+                out.push((Region::Free, Vector6::new(frac(0, qp), frac(1, dp), phi_p(pp), frac(3, qd), frac(4, dd), phi_d(pd))));
             }
         }
         if let Some(b) = self.nested {
             let frac = |i: usize, f: f64| b[i].min + f * b[i].width();
-            let phi_p = b[joint::PHI_P].clamp(wrap(az));
+            let phi_p = b[joint::PHI_P].clamp(wrap(a));
             out.push((Region::Nested, Vector6::new(frac(0, 0.5), frac(1, 0.6), phi_p, frac(3, 0.5), 0.0, 0.0)));
         }
         out
     }
 
     /// One bound-constrained Levenberg–Marquardt run.
-    fn lm(&self, region: Region, x0: &Vector6<f64>, target: &IkTarget, want_dir: bool, b: &[Range; 6], evals: &mut u32) -> Attempt {
+    #[allow(clippy::too_many_arguments)]
+    fn lm(&self, region: Region, x0: &Vector6<f64>, target: &IkTarget, want_dir: bool, b: &[Range; 6], allow_wrap: bool, evals: &mut u32) -> Attempt {
         let chi = self.options.chi;
         let goal_p = target.tip_in_base.coords;
         let goal_z = target.z_in_base.map(Unit::into_inner).filter(|_| want_dir);
@@ -434,6 +443,7 @@ impl IkSolver {
         let mut cost = r.norm_squared();
         let mut lambda = 1e-3;
         let mut used = 1u32;
+        let mut wraps = 0;
 
         while used < self.options.max_iterations {
             if p_err <= tight_p && (goal_z.is_none() || z_err <= tight_z) {
@@ -445,10 +455,32 @@ impl IkSolver {
             let hmax = (0..6).map(|i| h[(i, i)]).fold(0.0, f64::max);
             let floor = 1e-9 * hmax.max(1e-12);
             let mut active = free_mask;
+            let mut wrapped = false;
             for i in 0..6 {
-                if active[i] && ((x[i] <= b[i].min + ON_BOUND && g[i] > 0.0) || (x[i] >= b[i].max - ON_BOUND && g[i] < 0.0)) {
-                    active[i] = false;
+                let at_lo = x[i] <= b[i].min + ON_BOUND && g[i] > 0.0;
+                let at_hi = x[i] >= b[i].max - ON_BOUND && g[i] < 0.0;
+                if active[i] && (at_lo || at_hi) {
+                    // A full-circle angle pushing against one end goes on from
+                    // the other: the same pose (a cold search only).
+                    if allow_wrap && wraps < 4 && (i == joint::PHI_P || i == joint::PHI_D) && b[i].width() >= 2.0 * PI - 1e-9 {
+                        x[i] = if at_lo { b[i].max } else { b[i].min };
+                        wraps += 1;
+                        wrapped = true;
+                    } else {
+                        active[i] = false;
+                    }
                 }
+            }
+            if wrapped {
+                let (p, z, j) = self.eval(region, &x);
+                used += 1;
+                let (r_new, pe, ze) = residual(&p, &z);
+                r = r_new;
+                p_err = pe;
+                z_err = ze;
+                cost = r.norm_squared();
+                jac = weight_jac(j);
+                continue;
             }
             if !active.iter().any(|&a| a) {
                 break;

@@ -6,9 +6,9 @@
 //!
 //! - `q_p` only shifts the tip along base z, so it is not sampled: each
 //!   filled shape is swept along z over the `q_p` range exactly;
-//! - free distal: for each sample of `(d_p, q_d)`, the tip's image of the
-//!   `(d_d, phi_d)` grid is a mesh of triangles, each filled (cell centres
-//!   inside) after the `q_p` sweep;
+//! - free distal: the tips of a `(d_p, q_d, d_d, phi_d)` grid; the mesh of
+//!   every coordinate plane through it (all six pairs of joints) is cut in
+//!   triangles, each filled (cell centres inside) after the `q_p` sweep;
 //! - nested distal: the `(d_p, q_d)` grid, filled the same way.
 //!
 //! Filling triangles rather than marking sample points means the estimate
@@ -28,7 +28,7 @@ pub struct WorkspaceOptions {
 impl Default for WorkspaceOptions {
     fn default() -> Self {
         Self {
-            samples_per_axis: 24,
+            samples_per_axis: 16,
             cell_mm: 0.2,
         }
     }
@@ -175,25 +175,42 @@ pub fn workspace_volume(robot: &Robot, opts: &WorkspaceOptions) -> Result<Worksp
         }
     };
 
-    // Free distal.
+    // Free distal: the tips of the whole (d_p, q_d, d_d, phi_d) grid, then
+    // the meshes of all six coordinate planes through it, so that the fold
+    // of every pair of joints is filled, not only of the innermost two.
     if jr.q_d_mm.max >= 0.0 {
         let q_d = crate::config::Range::new(jr.q_d_mm.min.max(0.0), jr.q_d_mm.max);
-        for ip in 0..n {
-            for iq in 0..n {
+        let axes = [jr.d_p_mm, q_d, jr.d_d_mm, jr.phi_d_rad];
+        let mut tips = vec![(0.0, 0.0); n * n * n * n];
+        let index = |k: [usize; 4]| ((k[0] * n + k[1]) * n + k[2]) * n + k[3];
+        for (flat, tip) in tips.iter_mut().enumerate() {
+            let k = [flat / (n * n * n), (flat / (n * n)) % n, (flat / n) % n, flat % n];
+            let j = Joints {
+                q_p_mm: 0.0,
+                d_p_mm: lin(axes[0], n, k[0]),
+                phi_p_rad: 0.0,
+                q_d_mm: lin(axes[1], n, k[1]),
+                d_d_mm: lin(axes[2], n, k[2]),
+                phi_d_rad: lin(axes[3], n, k[3]),
+            };
+            *tip = tip_rz(&j, &mut samples);
+        }
+        for u in 0..4 {
+            for v in u + 1..4 {
+                let rest: Vec<usize> = (0..4).filter(|&w| w != u && w != v).collect();
                 for a in 0..n {
                     for b in 0..n {
-                        let j = Joints {
-                            q_p_mm: 0.0,
-                            d_p_mm: lin(jr.d_p_mm, n, ip),
-                            phi_p_rad: 0.0,
-                            q_d_mm: lin(q_d, n, iq),
-                            d_d_mm: lin(jr.d_d_mm, n, a),
-                            phi_d_rad: lin(jr.phi_d_rad, n, b),
-                        };
-                        grid[a * n + b] = tip_rz(&j, &mut samples);
+                        for (i, g) in grid.iter_mut().enumerate() {
+                            let mut k = [0usize; 4];
+                            k[u] = i / n;
+                            k[v] = i % n;
+                            k[rest[0]] = a;
+                            k[rest[1]] = b;
+                            *g = tips[index(k)];
+                        }
+                        fill_grid(&mut raster, &grid);
                     }
                 }
-                fill_grid(&mut raster, &grid);
             }
         }
     }

@@ -1,0 +1,173 @@
+//! Property tests of the kinematic model (proptest).
+
+mod common;
+use common::check_in_range;
+use dissector_core::kinematics::joint;
+use dissector_core::{IkSolver, IkStatus, IkTarget, Joints, Robot};
+use nalgebra::{Unit, Vector6};
+use proptest::prelude::*;
+
+fn robot() -> Robot {
+    Robot::default()
+}
+
+/// In-range joints, the nested rule applied.
+fn joints() -> impl Strategy<Value = Joints> {
+    let r = robot().joints;
+    (
+        r.q_p_mm.min..=r.q_p_mm.max,
+        r.d_p_mm.min..=r.d_p_mm.max,
+        r.phi_p_rad.min..=r.phi_p_rad.max,
+        r.q_d_mm.min..=r.q_d_mm.max,
+        r.d_d_mm.min..=r.d_d_mm.max,
+        r.phi_d_rad.min..=r.phi_d_rad.max,
+    )
+        .prop_map(|(q_p_mm, d_p_mm, phi_p_rad, q_d_mm, d_d_mm, phi_d_rad)| {
+            robot().in_force(&Joints { q_p_mm, d_p_mm, phi_p_rad, q_d_mm, d_d_mm, phi_d_rad })
+        })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 512, ..ProptestConfig::default() })]
+
+    #[test]
+    fn fk_of_ik_returns_the_target(j in joints(), with_dir in any::<bool>()) {
+        let r = robot();
+        let ik = IkSolver::new(&r);
+        let f = r.forward(&j);
+        let t = IkTarget {
+            tip_in_base: f.tip_in_base(),
+            z_in_base: with_dir.then(|| Unit::new_normalize(f.tip_z_in_base())),
+        };
+        let s = ik.solve(&t, None);
+        prop_assert_eq!(s.status, IkStatus::Converged, "{:?}", s);
+        check_in_range(&r, &s.joints).map_err(TestCaseError::fail)?;
+        let back = r.forward(&s.joints);
+        prop_assert!((back.tip_in_base() - t.tip_in_base).norm() < 1e-4);
+        if let Some(z) = t.z_in_base {
+            prop_assert!((back.tip_z_in_base() - z.into_inner()).norm() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn analytic_jacobian_matches_finite_differences(j in joints()) {
+        let r = robot();
+        let (_, _, jac) = r.forward_with_jacobian(&j);
+        let x = j.to_vector();
+        let free: &[usize] = if j.is_nested() { &[0, 1, 2, 3] } else { &[0, 1, 2, 3, 4, 5] };
+        for &c in free {
+            let h = 1e-6;
+            let mut lo = x;
+            let mut hi = x;
+            lo[c] -= h;
+            hi[c] += h;
+            // stay on the same side of the nested boundary
+            if c == joint::Q_D && j.is_nested() { hi[c] = hi[c].min(-1e-12); lo[c] = hi[c] - 2.0 * h; }
+            if c == joint::Q_D && !j.is_nested() { lo[c] = lo[c].max(0.0); hi[c] = lo[c] + 2.0 * h; }
+            let span = hi[c] - lo[c];
+            let fa = r.forward(&Joints::from_vector(&lo));
+            let fb = r.forward(&Joints::from_vector(&hi));
+            let dp = (fb.tip_in_base() - fa.tip_in_base()) / span;
+            let dz = (fb.tip_z_in_base() - fa.tip_z_in_base()) / span;
+            for k in 0..3 {
+                prop_assert!((jac[(k, c)] - dp[k]).abs() < 1e-5, "dP{}/d{} {} vs {}", k, joint::NAMES[c], jac[(k, c)], dp[k]);
+                prop_assert!((jac[(k + 3, c)] - dz[k]).abs() < 1e-6, "dz{}/d{} {} vs {}", k, joint::NAMES[c], jac[(k + 3, c)], dz[k]);
+            }
+        }
+        if j.is_nested() {
+            for c in [joint::D_D, joint::PHI_D] {
+                prop_assert!(jac.column(c).norm() == 0.0);
+            }
+        }
+    }
+
+    #[test]
+    fn transmission_round_trips(j in joints()) {
+        let r = robot();
+        let back = r.joints_from_motor_angles(&r.motor_angles(&j));
+        prop_assert!((back.to_vector() - j.to_vector()).amax() < 1e-12, "{:?} vs {:?}", back, j);
+        let via_outputs = r.joints_from_gear_outputs(&r.gear_outputs(&j));
+        prop_assert!((via_outputs.to_vector() - j.to_vector()).amax() < 1e-12);
+        // counts -> joints -> counts is the identity; joints -> counts -> joints
+        // is within one count's resolution
+        let counts = r.magnetic_counts(&j);
+        prop_assert_eq!(r.magnetic_counts(&r.joints_from_magnetic_counts(&counts)), counts);
+        let res = r.count_resolution(r.transmission.magnetic_counts_per_turn);
+        let q = r.joints_from_magnetic_counts(&counts).to_vector() - j.to_vector();
+        for i in 0..6 {
+            prop_assert!(q[i].abs() <= res[i] + 1e-12, "{} off by {} > {}", joint::NAMES[i], q[i], res[i]);
+        }
+    }
+
+    #[test]
+    fn transmission_round_trips_with_calibration(j in joints(), off in prop::array::uniform6(-10.0..10.0f64), signs in prop::array::uniform6(any::<bool>()), comp in any::<bool>()) {
+        let mut r = robot();
+        let t = &mut r.transmission;
+        t.compensate_distal_shortening = comp;
+        let drives = [&mut t.proximal.spline, &mut t.proximal.thread, &mut t.proximal.lead, &mut t.distal.spline, &mut t.distal.thread, &mut t.distal.lead];
+        for (k, d) in drives.into_iter().enumerate() {
+            d.zero_offset_rad = off[k];
+            d.sign = if signs[k] { 1.0 } else { -1.0 };
+        }
+        let m = r.motor_angles(&j);
+        let back = r.joints_from_motor_angles(&m);
+        prop_assert!((back.to_vector() - j.to_vector()).amax() < 1e-11);
+    }
+
+    #[test]
+    fn continuous_through_straight_segments(j in joints(), eps in 1e-9..1e-6f64) {
+        // d_p and d_d through 0 (theta = 0) from both sides: the tip moves by
+        // no more than the Jacobian says.
+        let r = robot();
+        for c in [joint::D_P, joint::D_D] {
+            if c == joint::D_D && j.is_nested() { continue; }
+            let mut a = j.to_vector();
+            let mut b = a;
+            a[c] = -eps;
+            b[c] = eps;
+            let fa = r.forward(&Joints::from_vector(&a));
+            let fb = r.forward(&Joints::from_vector(&b));
+            prop_assert!((fb.tip_in_base() - fa.tip_in_base()).norm() <= 2.0 * eps * 20.0);
+            let mut z = a;
+            z[c] = 0.0;
+            let f0 = r.forward(&Joints::from_vector(&z));
+            prop_assert!((f0.tip_in_base() - fa.tip_in_base()).norm() <= eps * 20.0);
+        }
+    }
+
+    #[test]
+    fn continuous_across_the_nested_boundary(j in joints(), eps in 1e-12..1e-6f64) {
+        // With d_d, phi_d at the values the nested rule forces, q_d = -eps and
+        // q_d = +eps give tips eps-close.
+        let r = robot();
+        let nested = r.in_force(&Joints { q_d_mm: -eps, ..j });
+        let free = Joints { q_d_mm: eps, ..nested };
+        let a = r.forward(&nested);
+        let b = r.forward(&free);
+        prop_assert!(a.nested && !b.nested);
+        prop_assert!((a.tip_in_base() - b.tip_in_base()).norm() <= 4.0 * eps + 1e-12);
+        prop_assert!((a.tip_z_in_base() - b.tip_z_in_base()).norm() <= 1.0 * eps + 1e-12);
+    }
+
+    #[test]
+    fn warm_small_steps_give_small_joint_steps(j in joints(), d in prop::array::uniform3(-0.01..0.01f64)) {
+        // A target moved by at most 0.017 mm, solved from the configuration that
+        // reached the first one: the joints move a little, not to another branch.
+        let r = robot();
+        let ik = IkSolver::new(&r);
+        let f = r.forward(&j);
+        let t0 = IkTarget { tip_in_base: f.tip_in_base(), z_in_base: None };
+        let s0 = ik.solve(&t0, Some(&j));
+        let t1 = IkTarget { tip_in_base: f.tip_in_base() + nalgebra::Vector3::from(d), z_in_base: None };
+        let s1 = ik.solve(&t1, Some(&s0.joints));
+        if s1.status == IkStatus::Converged {
+            let w = Vector6::new(1.0, 1.0, 10.0, 1.0, 1.0, 10.0);
+            let step = (s1.joints.to_vector() - s0.joints.to_vector()).component_mul(&w).amax();
+            let theta_min = r.proximal.theta_from_pull(j.d_p_mm).min(if j.is_nested() { 1.0 } else { r.distal.theta_from_pull(j.d_d_mm) });
+            // near a straight segment phi is free to turn; elsewhere the step is small
+            if theta_min > 0.05 {
+                prop_assert!(step < 1.0, "joint step {} for a target step of {:?}: {:?} -> {:?}", step, d, s0.joints, s1.joints);
+            }
+        }
+    }
+}

@@ -80,11 +80,17 @@ impl PathReport {
 /// from the previous solution.
 #[must_use]
 pub fn follow(solver: &IkSolver, targets: &[IkTarget]) -> PathReport {
-    let mut prev = None;
+    follow_with(solver, targets, |solve| solve())
+}
+
+/// [`follow`], with each solve run through `around` (a caller that times
+/// the solves wraps them there; this crate keeps no clock).
+pub fn follow_with(solver: &IkSolver, targets: &[IkTarget], mut around: impl FnMut(&mut dyn FnMut() -> IkSolution) -> IkSolution) -> PathReport {
+    let mut prev: Option<crate::Joints> = None;
     let steps = targets
         .iter()
         .map(|t| {
-            let solution = solver.solve(t, prev.as_ref());
+            let solution = around(&mut || solver.solve(t, prev.as_ref()));
             prev = Some(solution.joints);
             PathStep { target: *t, solution }
         })

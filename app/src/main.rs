@@ -31,12 +31,23 @@ fn main() -> ExitCode {
     match cli.command {
         Some(Command::Kin(args)) => kin::run(args),
         None => {
+            // The teleoperation screen (and with it demo mode and device
+            // configs) is its own piece of work; until it lands, say so
+            // plainly rather than pretend.
             let _ = (cli.demo, cli.config);
-            eprintln!(
-                "dissector-console: the teleoperation screen is not built yet; \
-                 the kinematics core runs headless: `dissector-console kin --help`"
+            println!(
+                "dissector-console {}\n\n\
+                 The teleoperation screen is not built yet. What runs today is the\n\
+                 kinematics core, headless (JSON lines in, JSON lines out):\n\n  \
+                 dissector-console kin fk         forward kinematics\n  \
+                 dissector-console kin ik         inverse kinematics, warm-started line after line\n  \
+                 dissector-console kin workspace  task-space volume and its convergence\n  \
+                 dissector-console kin path spiral|circle   path-following report\n\n\
+                 Example:\n  \
+                 echo '{{\"p\":[10,0,45]}}' | dissector-console kin ik",
+                env!("CARGO_PKG_VERSION")
             );
-            ExitCode::from(2)
+            ExitCode::SUCCESS
         }
     }
 }

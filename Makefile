@@ -1,0 +1,19 @@
+# The two commands of the README. Each first checks for the system packages
+# the build needs and installs what is missing.
+.PHONY: run test bench deps
+
+deps:
+	@bash scripts/ensure-deps.sh
+
+# The console (demo mode when no hardware is configured).
+run: deps
+	cargo run --release --locked -p dissector-console
+
+# Every test of the workspace: unit, property, integration (the real binary),
+# and each benchmark once as a smoke test.
+test: deps
+	cargo test --workspace --all-targets --locked
+
+# Speed figures: criterion groups, then per-solve percentiles.
+bench: deps
+	cargo bench --locked -p dissector-core --bench kinematics

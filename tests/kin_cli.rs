@@ -27,7 +27,10 @@ fn kin(args: &[&str], stdin: &str) -> Run {
     let stdout = String::from_utf8(out.stdout).unwrap();
     Run {
         code: out.status.code().expect("exited, not killed"),
-        lines: stdout.lines().map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{l}: {e}"))).collect(),
+        lines: stdout
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{l}: {e}")))
+            .collect(),
         stderr: String::from_utf8(out.stderr).unwrap(),
     }
 }
@@ -58,7 +61,10 @@ fn fk_gives_the_spec_check_values() {
 
 #[test]
 fn fk_reports_the_joints_the_nested_rule_forces() {
-    let r = kin(&["fk"], "{\"q_p\":1,\"d_p\":2,\"phi_p\":0.5,\"q_d\":-3,\"d_d\":0.1,\"phi_d\":1.2}\n");
+    let r = kin(
+        &["fk"],
+        "{\"q_p\":1,\"d_p\":2,\"phi_p\":0.5,\"q_d\":-3,\"d_d\":0.1,\"phi_d\":1.2}\n",
+    );
     assert_eq!(r.code, 0);
     let l = &r.lines[0];
     assert_eq!(l["nested"], true);
@@ -149,7 +155,11 @@ fn a_bad_robot_description_exits_two_and_names_the_field() {
     let r = kin(&["fk", "--config", file.to_str().unwrap()], "{}\n");
     assert_eq!(r.code, 2);
     assert!(r.lines.is_empty());
-    assert!(r.stderr.contains("robot.toml") && r.stderr.contains("joints.q_p_mm") && r.stderr.contains("min <= max"), "{}", r.stderr);
+    assert!(
+        r.stderr.contains("robot.toml") && r.stderr.contains("joints.q_p_mm") && r.stderr.contains("min <= max"),
+        "{}",
+        r.stderr
+    );
 
     let r = kin(&["fk", "--config", dir.join("missing.toml").to_str().unwrap()], "");
     assert_eq!(r.code, 2);

@@ -87,7 +87,13 @@ pub fn run(args: KinArgs) -> ExitCode {
             lines(stdin.lock(), stdout.lock(), |line| ik_line(&solver, &mut previous, line))
         }
         KinCommand::Workspace { samples, cell_mm, .. } => {
-            match workspace_report(&robot, &WorkspaceOptions { samples_per_axis: samples, cell_mm }) {
+            match workspace_report(
+                &robot,
+                &WorkspaceOptions {
+                    samples_per_axis: samples,
+                    cell_mm,
+                },
+            ) {
                 Ok(rep) => print_doc(&json!({
                     "volume_cm3": rep.volume.volume_cm3,
                     "samples": rep.volume.samples,
@@ -193,6 +199,7 @@ fn fk_line(robot: &Robot, line: &str) -> Result<Value, String> {
     let z = f.tip_z_in_base();
     let v = f.joints.to_vector();
     let in_range = robot.joints.as_array().iter().enumerate().all(|(i, r)| r.contains(v[i]));
+    let jac = robot.jacobian(&f.joints);
     Ok(json!({
         "p": [p.x, p.y, p.z],
         "z": [z.x, z.y, z.z],
@@ -202,6 +209,8 @@ fn fk_line(robot: &Robot, line: &str) -> Result<Value, String> {
         "phi_d": f.joints.phi_d_rad,
         "nested": f.nested,
         "in_range": in_range,
+        // JSON has no infinity: a rank loss shows as a null condition number.
+        "jacobian": { "rank": jac.rank, "condition": jac.condition.is_finite().then_some(jac.condition), "singular": jac.singular },
     }))
 }
 

@@ -8,7 +8,11 @@ use std::process::ExitCode;
 mod kin;
 
 #[derive(Debug, Parser)]
-#[command(name = "dissector-console", version, about = "Surgeon console for the robotized steerable dissector")]
+#[command(
+    name = "dissector-console",
+    version,
+    about = "Surgeon console for the robotized steerable dissector"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,

@@ -6,10 +6,10 @@
 //! statistics; a control loop cares about the tail of single solves).
 
 use criterion::Criterion;
-use std::hint::black_box;
 use dissector_core::paths::circle;
 use dissector_core::{IkSolver, IkTarget, Joints, Robot};
 use nalgebra::Unit;
+use std::hint::black_box;
 use std::time::Instant;
 
 /// A pose path as a control loop sees it: 2 000 ticks of a smooth joint
@@ -27,7 +27,10 @@ fn tick_path(robot: &Robot) -> Vec<IkTarget> {
                 phi_d_rad: 0.6 * (3.0 * t).sin(),
             });
             let f = robot.forward(&j);
-            IkTarget { tip_in_base: f.tip_in_base(), z_in_base: Some(Unit::new_normalize(f.tip_z_in_base())) }
+            IkTarget {
+                tip_in_base: f.tip_in_base(),
+                z_in_base: Some(Unit::new_normalize(f.tip_z_in_base())),
+            }
         })
         .collect()
 }
@@ -55,14 +58,24 @@ fn random_targets(robot: &Robot, n: usize) -> Vec<IkTarget> {
                 phi_d_rad: pick(r.phi_d_rad),
             });
             let f = robot.forward(&j);
-            IkTarget { tip_in_base: f.tip_in_base(), z_in_base: Some(Unit::new_normalize(f.tip_z_in_base())) }
+            IkTarget {
+                tip_in_base: f.tip_in_base(),
+                z_in_base: Some(Unit::new_normalize(f.tip_z_in_base())),
+            }
         })
         .collect()
 }
 
 fn criterion_groups(c: &mut Criterion, robot: &Robot) {
     let ik = IkSolver::new(robot);
-    let j = Joints { q_p_mm: 4.0, d_p_mm: 1.5, phi_p_rad: 0.4, q_d_mm: 3.0, d_d_mm: 1.2, phi_d_rad: -1.0 };
+    let j = Joints {
+        q_p_mm: 4.0,
+        d_p_mm: 1.5,
+        phi_p_rad: 0.4,
+        q_d_mm: 3.0,
+        d_d_mm: 1.2,
+        phi_d_rad: -1.0,
+    };
     c.bench_function("fk", |b| b.iter(|| robot.forward(black_box(&j))));
     c.bench_function("fk_with_jacobian", |b| b.iter(|| robot.forward_with_jacobian(black_box(&j))));
     let targets = random_targets(robot, 256);
@@ -96,7 +109,12 @@ struct Percentiles {
 fn percentiles(mut v: Vec<f64>) -> Percentiles {
     v.sort_by(f64::total_cmp);
     let n = v.len();
-    Percentiles { median_us: v[n / 2], p99_us: v[(n * 99) / 100], max_us: v[n - 1], n }
+    Percentiles {
+        median_us: v[n / 2],
+        p99_us: v[(n * 99) / 100],
+        max_us: v[n - 1],
+        n,
+    }
 }
 
 /// Times each solve on its own, several rounds over each path.
@@ -123,6 +141,16 @@ fn per_solve(robot: &Robot) {
         }
     }
     report("warm, tick path (pose)", times);
+    {
+        let mut prev = ik.solve(&path[0], None).joints;
+        let mut hist = std::collections::BTreeMap::new();
+        for t in &path[1..] {
+            let s = ik.solve(t, Some(&prev));
+            *hist.entry(s.iterations).or_insert(0) += 1;
+            prev = s.joints;
+        }
+        println!("{:<28} evaluations per solve: {hist:?}", "");
+    }
 
     let circ = circle();
     let mut times = Vec::new();

@@ -40,8 +40,11 @@ impl ArcShape {
     pub fn new(theta: f64) -> Self {
         let (sin, cos) = theta.sin_cos();
         let half = 0.5 * theta;
-        let f1 = half.sin() * sinc(half);
-        let f2 = sinc(theta);
+        let half_sin = half.sin();
+        // sinc from the sines already at hand (one trig call fewer each)
+        let sinc_of = |x: f64, sin_x: f64| if x.abs() < 1e-3 { sinc(x) } else { sin_x / x };
+        let f1 = half_sin * sinc_of(half, half_sin);
+        let f2 = sinc_of(theta, sin);
         let t2 = theta * theta;
         // f1' = (sin - f1)/theta has no cancellation, only 0/0 at 0.
         let df1 = if theta.abs() < 1e-3 {
@@ -53,9 +56,7 @@ impl ArcShape {
         // (truncation < 1e-19 there).
         let df2 = if theta.abs() < 0.1 {
             theta
-                * (-1.0 / 3.0
-                    + t2 * (1.0 / 30.0
-                        + t2 * (-1.0 / 840.0 + t2 * (1.0 / 45360.0 + t2 * (-1.0 / 3991680.0 + t2 / 518918400.0)))))
+                * (-1.0 / 3.0 + t2 * (1.0 / 30.0 + t2 * (-1.0 / 840.0 + t2 * (1.0 / 45360.0 + t2 * (-1.0 / 3991680.0 + t2 / 518918400.0)))))
         } else {
             (cos - f2) / theta
         };

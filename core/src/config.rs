@@ -20,11 +20,7 @@ pub enum ConfigError {
     Parse(String),
     /// A value outside what the model allows.
     #[error("`{field}` = {value} is out of range: allowed {allowed}")]
-    Invalid {
-        field: String,
-        value: String,
-        allowed: String,
-    },
+    Invalid { field: String, value: String, allowed: String },
 }
 
 fn invalid(field: &str, value: impl fmt::Display, allowed: impl Into<String>) -> ConfigError {
@@ -143,14 +139,7 @@ impl JointRanges {
     /// In the order of [`crate::Joints::to_vector`].
     #[must_use]
     pub fn as_array(&self) -> [Range; 6] {
-        [
-            self.q_p_mm,
-            self.d_p_mm,
-            self.phi_p_rad,
-            self.q_d_mm,
-            self.d_d_mm,
-            self.phi_d_rad,
-        ]
+        [self.q_p_mm, self.d_p_mm, self.phi_p_rad, self.q_d_mm, self.d_d_mm, self.phi_d_rad]
     }
 }
 
@@ -317,11 +306,7 @@ fn within(field: &str, v: f64, lo: f64, hi: f64, allowed: &str) -> Result<f64, C
 
 fn positive(field: &str, v: f64) -> Result<f64, ConfigError> {
     finite(field, v)?;
-    if v > 0.0 {
-        Ok(v)
-    } else {
-        Err(invalid(field, v, "> 0"))
-    }
+    if v > 0.0 { Ok(v) } else { Err(invalid(field, v, "> 0")) }
 }
 
 fn range(field: &str, r: [f64; 2], lo: f64, hi: f64, unit: &str) -> Result<Range, ConfigError> {
@@ -342,11 +327,7 @@ fn tube(field: &str, t: &RawTube) -> Result<Tube, ConfigError> {
     let od = positive(&format!("{field}.od_mm"), t.od_mm)?;
     let id = finite(&format!("{field}.id_mm"), t.id_mm)?;
     if !(id > 0.0 && id < od) {
-        return Err(invalid(
-            &format!("{field}.id_mm"),
-            id,
-            format!("> 0 and < od_mm ({od})"),
-        ));
+        return Err(invalid(&format!("{field}.id_mm"), id, format!("> 0 and < od_mm ({od})")));
     }
     Ok(Tube { od_mm: od, id_mm: id })
 }
@@ -365,13 +346,7 @@ fn segment(name: &str, s: &RawSegment) -> Result<Segment, ConfigError> {
         outer,
         inner,
         steerable_mm: positive(&format!("{name}.steerable_mm"), s.steerable_mm)?,
-        compliant_mm: within(
-            &format!("{name}.compliant_mm"),
-            s.compliant_mm,
-            0.0,
-            f64::MAX,
-            ">= 0",
-        )?,
+        compliant_mm: within(&format!("{name}.compliant_mm"), s.compliant_mm, 0.0, f64::MAX, ">= 0")?,
         theta_max_rad: within(
             &format!("{name}.theta_max_deg"),
             s.theta_max_deg,
@@ -465,10 +440,22 @@ impl Robot {
             .backbone_length_mm(proximal.theta_max_rad)
             .min(distal.backbone_length_mm(distal.theta_max_rad));
         let joints = JointRanges {
-            q_p_mm: range("joints.q_p_mm", j.q_p_mm, 0.0, 1000.0, "mm (a negative q_p would put the steerable section inside the rigid shaft)")?,
+            q_p_mm: range(
+                "joints.q_p_mm",
+                j.q_p_mm,
+                0.0,
+                1000.0,
+                "mm (a negative q_p would put the steerable section inside the rigid shaft)",
+            )?,
             d_p_mm: pull_range("joints.d_p_mm", j.d_p_mm, &proximal)?,
             phi_p_rad: phi("joints.phi_p_deg", j.phi_p_deg)?,
-            q_d_mm: range("joints.q_d_mm", j.q_d_mm, -max_nested, 1000.0, "mm (the nested part must fit in both backbones)")?,
+            q_d_mm: range(
+                "joints.q_d_mm",
+                j.q_d_mm,
+                -max_nested,
+                1000.0,
+                "mm (the nested part must fit in both backbones)",
+            )?,
             d_d_mm: pull_range("joints.d_d_mm", j.d_d_mm, &distal)?,
             phi_d_rad: phi("joints.phi_d_deg", j.phi_d_deg)?,
         };
@@ -497,13 +484,7 @@ impl Robot {
 
         let ik = IkSettings {
             chi: within("ik.chi", raw.ik.chi, 1e-6, 1.0, "(0, 1]")?,
-            position_tolerance_mm: within(
-                "ik.position_tolerance_mm",
-                raw.ik.position_tolerance_mm,
-                1e-9,
-                1.0,
-                "[1e-9, 1] mm",
-            )?,
+            position_tolerance_mm: within("ik.position_tolerance_mm", raw.ik.position_tolerance_mm, 1e-9, 1.0, "[1e-9, 1] mm")?,
             direction_tolerance: within("ik.direction_tolerance", raw.ik.direction_tolerance, 1e-10, 0.1, "[1e-10, 0.1]")?,
             max_iterations: if (1..=1000).contains(&raw.ik.max_iterations) {
                 raw.ik.max_iterations
@@ -544,7 +525,9 @@ mod tests {
     #[test]
     fn errors_name_field_value_and_range() {
         let e = with("q_d_mm = [-5.0, 10.0]", "q_d_mm = [-50.0, 10.0]").unwrap_err();
-        let ConfigError::Invalid { field, value, allowed } = e else { panic!("{e:?}") };
+        let ConfigError::Invalid { field, value, allowed } = e else {
+            panic!("{e:?}")
+        };
         assert_eq!(field, "joints.q_d_mm");
         assert_eq!(value, "[-50, 10]");
         assert!(allowed.contains("within"), "{allowed}");

@@ -30,7 +30,7 @@
 
 use crate::config::{IkSettings, Range, Robot};
 use crate::kinematics::{Joints, joint};
-use nalgebra::{Matrix6, Point3, Unit, Vector3, Vector6};
+use nalgebra::{Matrix3, Matrix6, Point3, Unit, Vector3, Vector6};
 use serde::Serialize;
 use std::f64::consts::{FRAC_PI_2, PI};
 
@@ -112,6 +112,9 @@ struct Attempt {
     p_err: f64,
     z_err: f64,
     cost: f64,
+    /// Errors at the start point.
+    start_p_err: f64,
+    start_z_err: f64,
 }
 
 /// Inverse kinematics for one robot.
@@ -190,8 +193,8 @@ impl IkSolver {
     #[must_use]
     pub fn solve(&self, target: &IkTarget, seed: Option<&Joints>) -> IkSolution {
         let mut evals = 0u32;
-        let target_ok = target.tip_in_base.coords.iter().all(|v| v.is_finite())
-            && target.z_in_base.is_none_or(|z| z.iter().all(|v| v.is_finite()));
+        let target_ok =
+            target.tip_in_base.coords.iter().all(|v| v.is_finite()) && target.z_in_base.is_none_or(|z| z.iter().all(|v| v.is_finite()));
         let seed_x = seed.map(|s| self.robot.in_force(s).to_vector());
         let seed_x = seed_x.filter(|x| x.iter().all(|v| v.is_finite()));
 
@@ -201,7 +204,11 @@ impl IkSolver {
                 (Some(step), Some(s)) => std::array::from_fn(|i| {
                     let lo = b[i].min.max(s[i] - step[i].abs());
                     let hi = b[i].max.min(s[i] + step[i].abs());
-                    if lo <= hi { Range::new(lo, hi) } else { Range::new(b[i].clamp(s[i]), b[i].clamp(s[i])) }
+                    if lo <= hi {
+                        Range::new(lo, hi)
+                    } else {
+                        Range::new(b[i].clamp(s[i]), b[i].clamp(s[i]))
+                    }
                 }),
                 _ => *b,
             }
@@ -215,7 +222,7 @@ impl IkSolver {
             };
             let b = self.bounds(region).copied().unwrap_or(self.robot.joints.as_array());
             let x = clamp(&seed_x.unwrap_or_else(|| mid(&b)), &b);
-            return self.finish(region, &x, target, IkStatus::Unreachable, 0, false);
+            return self.finish(region, &x, target, IkStatus::Unreachable, 0, None);
         }
 
         let want_dir = target.z_in_base.is_some();
@@ -227,45 +234,49 @@ impl IkSolver {
         };
 
         // 1. The seed's region, then the other one (warm); or the first fixed
-        //    starts (cold).
-        let mut primary: Vec<(Region, Vector6<f64>)> = Vec::with_capacity(2);
-        let mut small_step = false;
+        //    start (cold). A warm attempt never wraps an angle by a turn.
+        let limited = self.options.max_step.is_some() && seed_x.is_some();
+        let held = seed_x.filter(|_| limited);
+        let mut primary: [Option<(Region, Vector6<f64>)>; 2] = [None, None];
+        let mut restarts = Vec::new();
         if let Some(s) = seed_x {
             let own = if s[joint::Q_D] < 0.0 { Region::Nested } else { Region::Free };
-            for region in [own, other(own)] {
+            for (k, region) in [own, other(own)].into_iter().enumerate() {
                 if let Some(b) = self.bounds(region) {
-                    primary.push((region, self.project(region, &s, &step_box(b))));
+                    primary[k] = Some((region, self.project(region, &s, &step_box(b))));
                 }
             }
-            let (p, z, _) = self.eval(primary.first().map_or(Region::Free, |p| p.0), &primary.first().map_or(s, |p| p.1));
-            let dp = (p - target.tip_in_base.coords).norm();
-            let dz = target.z_in_base.map_or(0.0, |t| (z - t.into_inner()).norm());
-            small_step = dp < CONTINUITY_MM && dz < CONTINUITY_Z;
-        }
-        let limited = self.options.max_step.is_some() && seed_x.is_some();
-        let restarts = if limited { Vec::new() } else { self.restarts(target) };
-        if seed_x.is_none() {
-            primary.extend(restarts.iter().take(1).copied());
+        } else {
+            restarts = self.restarts(target);
+            primary[0] = restarts.first().copied();
         }
 
-        for &(region, x0) in &primary {
+        let mut small_step = limited;
+        for (k, &(region, x0)) in primary.iter().flatten().enumerate() {
             let b = step_box(self.bounds(region).expect("region has bounds"));
-            let a = self.lm(region, &x0, target, want_dir, &b, !(small_step || limited), &mut evals);
+            let a = self.lm(region, &x0, target, want_dir, &b, seed_x.is_none(), &mut evals);
             if self.meets(&a, want_dir) {
-                return self.finish(region, &a.x, target, IkStatus::Converged, evals, limited);
+                return self.finish(region, &a.x, target, IkStatus::Converged, evals, held.as_ref());
+            }
+            if k == 0 && seed_x.is_some() {
+                small_step |= a.start_p_err < CONTINUITY_MM && a.start_z_err < CONTINUITY_Z;
             }
             keep(a, &mut best);
         }
 
         // 2. Small step with a direction: hold the position near the seed.
-        if want_dir && (small_step || limited) {
-            if let Some(b0) = best {
-                let b = step_box(self.bounds(b0.region).expect("region has bounds"));
-                let a = self.lm(b0.region, &b0.x, target, false, &b, false, &mut evals);
-                if a.p_err <= self.options.position_tolerance_mm {
-                    return self.finish(b0.region, &a.x, target, IkStatus::PositionOnly, evals, limited);
-                }
+        if want_dir
+            && small_step
+            && let Some(b0) = best
+        {
+            let b = step_box(self.bounds(b0.region).expect("region has bounds"));
+            let a = self.lm(b0.region, &b0.x, target, false, &b, false, &mut evals);
+            if a.p_err <= self.options.position_tolerance_mm {
+                return self.finish(b0.region, &a.x, target, IkStatus::PositionOnly, evals, held.as_ref());
             }
+        }
+        if seed_x.is_some() && !limited {
+            restarts = self.restarts(target);
         }
 
         // 3. Restarts on the whole pose.
@@ -275,7 +286,7 @@ impl IkSolver {
             let b = self.bounds(region).expect("region has bounds");
             let a = self.lm(region, &x0, target, want_dir, b, true, &mut evals);
             if self.meets(&a, want_dir) {
-                return self.finish(region, &a.x, target, IkStatus::Converged, evals, limited);
+                return self.finish(region, &a.x, target, IkStatus::Converged, evals, held.as_ref());
             }
             keep(a, &mut best);
             tried.push(a);
@@ -287,36 +298,54 @@ impl IkSolver {
             let mut best_pos: Option<Attempt> = None;
             for t in tried.iter().take(3) {
                 let b = step_box(self.bounds(t.region).expect("region has bounds"));
-                let a = self.lm(t.region, &t.x, target, false, &b, !(small_step || limited), &mut evals);
+                let a = self.lm(t.region, &t.x, target, false, &b, !small_step, &mut evals);
                 if a.p_err <= self.options.position_tolerance_mm {
-                    return self.finish(t.region, &a.x, target, IkStatus::PositionOnly, evals, limited);
+                    return self.finish(t.region, &a.x, target, IkStatus::PositionOnly, evals, held.as_ref());
                 }
                 if best_pos.is_none_or(|b| a.p_err < b.p_err) {
                     best_pos = Some(a);
                 }
             }
             if let Some(a) = best_pos {
-                return self.finish(a.region, &a.x, target, IkStatus::Unreachable, evals, limited);
+                return self.finish(a.region, &a.x, target, IkStatus::Unreachable, evals, held.as_ref());
             }
         }
         let a = best.expect("at least one attempt ran");
-        self.finish(a.region, &a.x, target, IkStatus::Unreachable, evals, limited)
+        self.finish(a.region, &a.x, target, IkStatus::Unreachable, evals, held.as_ref())
     }
 
     fn meets(&self, a: &Attempt, want_dir: bool) -> bool {
         a.p_err <= self.options.position_tolerance_mm && (!want_dir || a.z_err <= self.options.direction_tolerance)
     }
 
-    fn finish(&self, region: Region, x: &Vector6<f64>, target: &IkTarget, status: IkStatus, evals: u32, limited: bool) -> IkSolution {
+    /// The solution of a solver vector; `held` is the seed when a step limit
+    /// applied.
+    fn finish(
+        &self,
+        region: Region,
+        x: &Vector6<f64>,
+        target: &IkTarget,
+        status: IkStatus,
+        evals: u32,
+        held: Option<&Vector6<f64>>,
+    ) -> IkSolution {
         let joints = self.joints_of(region, x);
         let f = self.robot.forward(&joints);
         let p_err_mm = (f.tip_in_base() - target.tip_in_base).norm();
         let z_err = target.z_in_base.map(|z| (f.tip_z_in_base() - z.into_inner()).norm());
-        let step_limited = limited
-            && self.options.max_step.is_some_and(|_| {
-                // held back if the result sits on the trust box and not on the range
-                status != IkStatus::Converged
-            });
+        // Held back: not converged, and some joint sits on its trust box where
+        // the range itself would have let it go further.
+        let ranges = self.robot.joints.as_array();
+        let step_limited = status != IkStatus::Converged
+            && match (held, self.options.max_step) {
+                (Some(seed), Some(step)) => (0..6).any(|i| {
+                    let d = x[i] - seed[i];
+                    let on_box = d.abs() >= step[i].abs() - 1e-12;
+                    let room = if d > 0.0 { x[i] < ranges[i].max } else { x[i] > ranges[i].min };
+                    on_box && room
+                }),
+                _ => false,
+            };
         IkSolution {
             joints: f.joints,
             status,
@@ -366,10 +395,7 @@ impl IkSolver {
     fn restarts(&self, target: &IkTarget) -> Vec<(Region, Vector6<f64>)> {
         let t = target.tip_in_base;
         let a = if t.x.hypot(t.y) > 1e-9 { t.y.atan2(t.x) } else { 0.0 };
-        let b_dir = target
-            .z_in_base
-            .filter(|z| z.x.hypot(z.y) > 1e-6)
-            .map_or(a, |z| z.y.atan2(z.x));
+        let b_dir = target.z_in_base.filter(|z| z.x.hypot(z.y) > 1e-6).map_or(a, |z| z.y.atan2(z.x));
         let turn = wrap(b_dir - a);
         let mut out = Vec::with_capacity(12);
         if let Some(b) = self.free {
@@ -390,26 +416,42 @@ impl IkSolver {
                 (0.2, 0.3, a - 0.5 * PI, 0.6, 0.9, 0.75 * PI),
             ];
             for (qp, dp, pp, qd, dd, pd) in starts {
-                out.push((Region::Free, Vector6::new(frac(0, qp), frac(1, dp), phi_p(pp), frac(3, qd), frac(4, dd), phi_d(pd))));
+                out.push((
+                    Region::Free,
+                    Vector6::new(frac(0, qp), frac(1, dp), phi_p(pp), frac(3, qd), frac(4, dd), phi_d(pd)),
+                ));
             }
         }
         if let Some(b) = self.nested {
             let frac = |i: usize, f: f64| b[i].min + f * b[i].width();
             let phi_p = b[joint::PHI_P].clamp(wrap(a));
-            out.push((Region::Nested, Vector6::new(frac(0, 0.5), frac(1, 0.6), phi_p, frac(3, 0.5), 0.0, 0.0)));
+            out.push((
+                Region::Nested,
+                Vector6::new(frac(0, 0.5), frac(1, 0.6), phi_p, frac(3, 0.5), 0.0, 0.0),
+            ));
         }
         out
     }
 
     /// One bound-constrained Levenberg–Marquardt run.
     #[allow(clippy::too_many_arguments)]
-    fn lm(&self, region: Region, x0: &Vector6<f64>, target: &IkTarget, want_dir: bool, b: &[Range; 6], allow_wrap: bool, evals: &mut u32) -> Attempt {
+    fn lm(
+        &self,
+        region: Region,
+        x0: &Vector6<f64>,
+        target: &IkTarget,
+        want_dir: bool,
+        b: &[Range; 6],
+        allow_wrap: bool,
+        evals: &mut u32,
+    ) -> Attempt {
         let chi = self.options.chi;
         let goal_p = target.tip_in_base.coords;
         let goal_z = target.z_in_base.map(Unit::into_inner).filter(|_| want_dir);
         let tight_p = 0.01 * self.options.position_tolerance_mm;
         let tight_z = 0.01 * self.options.direction_tolerance;
-        let free_mask: [bool; 6] = std::array::from_fn(|i| !(region == Region::Nested && (i == joint::D_D || i == joint::PHI_D)) && b[i].width() > 0.0);
+        let free_mask: [bool; 6] =
+            std::array::from_fn(|i| !(region == Region::Nested && (i == joint::D_D || i == joint::PHI_D)) && b[i].width() > 0.0);
 
         let residual = |p: &Vector3<f64>, z: &Vector3<f64>| -> (Vector6<f64>, f64, f64) {
             let rp = p - goal_p;
@@ -441,9 +483,11 @@ impl IkSolver {
         let (mut r, mut p_err, mut z_err) = residual(&p, &z);
         let mut jac = weight_jac(jac);
         let mut cost = r.norm_squared();
-        let mut lambda = 1e-3;
+        let (start_p_err, start_z_err) = (p_err, z_err);
+        let mut lambda = 1e-5;
         let mut used = 1u32;
         let mut wraps = 0;
+        let mut kicks = 0;
 
         while used < self.options.max_iterations {
             if p_err <= tight_p && (goal_z.is_none() || z_err <= tight_z) {
@@ -482,11 +526,11 @@ impl IkSolver {
                 jac = weight_jac(j);
                 continue;
             }
-            if !active.iter().any(|&a| a) {
-                break;
-            }
             let mut accepted = false;
-            while used < self.options.max_iterations {
+            if !active.iter().any(|&a| a) {
+                active = [false; 6]; // falls through to the straight-segment turn below
+            }
+            while active.iter().any(|&a| a) && used < self.options.max_iterations {
                 let mut a = h;
                 let mut rhs = -g;
                 for i in 0..6 {
@@ -534,11 +578,85 @@ impl IkSolver {
                 }
             }
             if !accepted {
+                // Stuck with the position off: a straight segment cannot bend
+                // towards a target off its plane (its phi column is zero, a
+                // saddle). Turn that plane towards the target, within the box,
+                // and go on; a step limit makes the turn gradual.
+                if kicks < 2
+                    && p_err > tight_p
+                    && let Some(x_new) = self.turn_straight_segment(region, &x, &goal_p, b)
+                {
+                    kicks += 1;
+                    x = x_new;
+                    let (p, z, j) = self.eval(region, &x);
+                    used += 1;
+                    let (r_new, pe, ze) = residual(&p, &z);
+                    r = r_new;
+                    p_err = pe;
+                    z_err = ze;
+                    cost = r.norm_squared();
+                    jac = weight_jac(j);
+                    lambda = 1e-3;
+                    continue;
+                }
                 break;
             }
         }
         *evals += used - 1;
-        Attempt { region, x, p_err, z_err, cost }
+        Attempt {
+            region,
+            x,
+            p_err,
+            z_err,
+            cost,
+            start_p_err,
+            start_z_err,
+        }
+    }
+}
+
+impl IkSolver {
+    /// For a (nearly) straight segment, its `phi` turned so that the bending
+    /// plane points at the position error, clamped into the box; `None` when
+    /// no segment is straight or the turn would be nil.
+    fn turn_straight_segment(&self, region: Region, x: &Vector6<f64>, goal_p: &Vector3<f64>, b: &[Range; 6]) -> Option<Vector6<f64>> {
+        const STRAIGHT_RAD: f64 = 1e-3;
+        let j = Joints::from_vector(x);
+        let f = self.robot.forward(&self.joints_of(region, x));
+        let err = goal_p - f.tip_in_base().coords;
+        let theta_p = self.robot.proximal.theta_from_pull(j.d_p_mm);
+        let mut candidates: Vec<(usize, Matrix3<f64>)> = Vec::with_capacity(2);
+        if theta_p.abs() < STRAIGHT_RAD {
+            candidates.push((joint::PHI_P, Matrix3::identity()));
+        }
+        if region == Region::Free && self.robot.distal.theta_from_pull(j.d_d_mm).abs() < STRAIGHT_RAD {
+            let rz = *nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), j.phi_p_rad).matrix();
+            let ry = crate::arc::ArcShape::new(theta_p).rotation();
+            candidates.push((joint::PHI_D, rz * ry));
+        }
+        for (i, base) in candidates {
+            let local = base.transpose() * err;
+            if local.x.hypot(local.y) < 1e-12 {
+                continue;
+            }
+            // The bending direction of a positive pull; a negative pull range
+            // would bend the other way.
+            let sign = if b[i - 1].max > 0.0 { 1.0 } else { -1.0 };
+            let mut want = (sign * local.y).atan2(sign * local.x);
+            // nearest equivalent angle to the current one
+            while want - x[i] > PI {
+                want -= 2.0 * PI;
+            }
+            while want - x[i] < -PI {
+                want += 2.0 * PI;
+            }
+            let mut y = *x;
+            y[i] = b[i].clamp(want);
+            if (y[i] - x[i]).abs() > 1e-9 {
+                return Some(y);
+            }
+        }
+        None
     }
 }
 
@@ -579,7 +697,14 @@ mod tests {
     fn reaches_a_free_pose() {
         let r = Robot::default();
         let ik = IkSolver::new(&r);
-        let j = Joints { q_p_mm: 4.0, d_p_mm: 1.5, phi_p_rad: 0.4, q_d_mm: 3.0, d_d_mm: 1.2, phi_d_rad: -1.0 };
+        let j = Joints {
+            q_p_mm: 4.0,
+            d_p_mm: 1.5,
+            phi_p_rad: 0.4,
+            q_d_mm: 3.0,
+            d_d_mm: 1.2,
+            phi_d_rad: -1.0,
+        };
         let s = ik.solve(&target_of(&r, &j, true), None);
         assert_eq!(s.status, IkStatus::Converged, "{s:?}");
         assert!(s.p_err_mm < 1e-4 && s.z_err.unwrap() < 1e-5);
@@ -589,7 +714,13 @@ mod tests {
     fn reaches_a_nested_pose_and_keeps_the_rule() {
         let r = Robot::default();
         let ik = IkSolver::new(&r);
-        let j = r.in_force(&Joints { q_p_mm: 6.0, d_p_mm: 2.0, phi_p_rad: -2.0, q_d_mm: -3.0, ..Joints::default() });
+        let j = r.in_force(&Joints {
+            q_p_mm: 6.0,
+            d_p_mm: 2.0,
+            phi_p_rad: -2.0,
+            q_d_mm: -3.0,
+            ..Joints::default()
+        });
         let s = ik.solve(&target_of(&r, &j, true), None);
         assert_eq!(s.status, IkStatus::Converged, "{s:?}");
         if s.joints.q_d_mm < 0.0 {
@@ -601,7 +732,10 @@ mod tests {
     fn out_of_reach_gives_the_closest_and_says_so() {
         let r = Robot::default();
         let ik = IkSolver::new(&r);
-        let t = IkTarget { tip_in_base: Point3::new(0.0, 0.0, 80.0), z_in_base: None };
+        let t = IkTarget {
+            tip_in_base: Point3::new(0.0, 0.0, 80.0),
+            z_in_base: None,
+        };
         let s = ik.solve(&t, None);
         assert_eq!(s.status, IkStatus::Unreachable);
         // the farthest straight reach is q_p max + q_d max + L_p + L_d = 70
@@ -625,10 +759,79 @@ mod tests {
     fn non_finite_target_is_not_a_panic() {
         let r = Robot::default();
         let ik = IkSolver::new(&r);
-        let t = IkTarget { tip_in_base: Point3::new(f64::NAN, 0.0, 40.0), z_in_base: None };
+        let t = IkTarget {
+            tip_in_base: Point3::new(f64::NAN, 0.0, 40.0),
+            z_in_base: None,
+        };
         let s = ik.solve(&t, None);
         assert_eq!(s.status, IkStatus::Unreachable);
         assert!(s.joints.first_non_finite().is_none());
+    }
+
+    #[test]
+    fn a_straight_segment_does_not_make_phi_jump_under_a_step_limit() {
+        // Straight proximal, tip pushed sideways at 90 degrees to phi_p: the
+        // exact answer turns phi_p by a quarter turn; one control tick may
+        // turn it by its step only, and says it was held back.
+        let r = Robot::default();
+        let step = [0.01, 0.01, 0.005, 0.01, 0.01, 0.005];
+        let ik = IkSolver::with_options(
+            &r,
+            IkOptions {
+                max_step: Some(step),
+                ..IkOptions::from(r.ik)
+            },
+        );
+        let seed = Joints {
+            q_p_mm: 5.0,
+            d_p_mm: 0.0,
+            phi_p_rad: 0.0,
+            q_d_mm: 2.0,
+            d_d_mm: 0.0,
+            phi_d_rad: 0.0,
+        };
+        let p = r.forward(&seed).tip_in_base() + Vector3::new(0.0, 0.05, 0.0);
+        let s = ik.solve(
+            &IkTarget {
+                tip_in_base: p,
+                z_in_base: None,
+            },
+            Some(&seed),
+        );
+        let d = s.joints.to_vector() - seed.to_vector();
+        for i in 0..6 {
+            assert!(d[i].abs() <= step[i] + 1e-12, "joint {i} moved {}", d[i]);
+        }
+        assert!(s.step_limited, "{s:?}");
+        // Ticks later it gets there, phi turning gradually.
+        let mut j = seed;
+        let mut ticks = 0;
+        loop {
+            let s = ik.solve(
+                &IkTarget {
+                    tip_in_base: p,
+                    z_in_base: None,
+                },
+                Some(&j),
+            );
+            assert!((s.joints.phi_p_rad - j.phi_p_rad).abs() <= 0.005 + 1e-12);
+            j = s.joints;
+            ticks += 1;
+            if s.status == IkStatus::Converged || ticks > 2000 {
+                break;
+            }
+        }
+        assert!(ticks < 2000, "never converged");
+        assert!((r.forward(&j).tip_in_base() - p).norm() < 1e-4);
+        // Without a step limit one solve from the straight seed gets there.
+        let free = IkSolver::new(&r).solve(
+            &IkTarget {
+                tip_in_base: p,
+                z_in_base: None,
+            },
+            Some(&seed),
+        );
+        assert_eq!(free.status, IkStatus::Converged, "{free:?}");
     }
 
     #[test]

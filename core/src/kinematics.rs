@@ -160,6 +160,8 @@ struct Factor {
     /// (joint index, d rot / d q, d trans / d q)
     partials: [(usize, Matrix3<f64>, Vector3<f64>); 2],
     n_partials: usize,
+    /// `rot` is the identity (a `Tz`): products with it are skipped.
+    translation_only: bool,
 }
 
 const NO_PARTIAL: (usize, Matrix3<f64>, Vector3<f64>) = (0, Matrix3::new(0., 0., 0., 0., 0., 0., 0., 0., 0.), Vector3::new(0., 0., 0.));
@@ -171,6 +173,7 @@ impl Factor {
             trans: Vector3::new(0.0, 0.0, len_mm),
             partials: [NO_PARTIAL; 2],
             n_partials: 0,
+            translation_only: true,
         };
         if let Some(j) = joint {
             f.partials[0] = (j, Matrix3::zeros(), Vector3::z());
@@ -184,8 +187,12 @@ impl Factor {
         Self {
             rot: Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0),
             trans: Vector3::zeros(),
-            partials: [(joint, Matrix3::new(-s, -c, 0.0, c, -s, 0.0, 0.0, 0.0, 0.0), Vector3::zeros()), NO_PARTIAL],
+            partials: [
+                (joint, Matrix3::new(-s, -c, 0.0, c, -s, 0.0, 0.0, 0.0, 0.0), Vector3::zeros()),
+                NO_PARTIAL,
+            ],
             n_partials: 1,
+            translation_only: false,
         }
     }
 
@@ -201,6 +208,7 @@ impl Factor {
             trans: a.end_in_base(s),
             partials: [NO_PARTIAL; 2],
             n_partials: dep.len(),
+            translation_only: false,
         };
         for (k, &(j, dth, ds)) in dep.iter().enumerate() {
             f.partials[k] = (j, drot * dth, dtrans_dtheta * dth + dtrans_ds * ds);
@@ -244,7 +252,10 @@ impl Robot {
             factors[3] = Factor::arc(
                 n.theta_exposed,
                 n.s_exposed,
-                &[(D_P, n.dtheta_exposed_du / cp, n.ds_exposed_du / cp), (Q_D, n.dtheta_exposed_dq, 1.0)],
+                &[
+                    (D_P, n.dtheta_exposed_du / cp, n.ds_exposed_du / cp),
+                    (Q_D, n.dtheta_exposed_dq, 1.0),
+                ],
             );
             factors[4] = Factor::tz(self.tip_offset_mm, None);
             in_force.d_d_mm = dist.pull_from_theta(n.theta_d);
@@ -255,7 +266,11 @@ impl Robot {
             let cd = dist.pull_per_rad_mm();
             factors[3] = Factor::tz(j.q_d_mm, Some(Q_D));
             factors[4] = Factor::rz(j.phi_d_rad, PHI_D);
-            factors[5] = Factor::arc(theta_d, dist.backbone_length_mm(theta_d), &[(D_D, 1.0 / cd, -dist.d_outer_mm() / cd)]);
+            factors[5] = Factor::arc(
+                theta_d,
+                dist.backbone_length_mm(theta_d),
+                &[(D_D, 1.0 / cd, -dist.d_outer_mm() / cd)],
+            );
             factors[6] = Factor::tz(self.tip_offset_mm, None);
             (7, theta_d, false)
         };
@@ -278,7 +293,9 @@ impl Robot {
         let mut pos = Vector3::zeros();
         for f in &chain.factors[..chain.len] {
             pos += rot * f.trans;
-            rot *= f.rot;
+            if !f.translation_only {
+                rot *= f.rot;
+            }
         }
         Forward {
             base_from_tip: isometry(rot, pos),
@@ -306,22 +323,32 @@ impl Robot {
         let mut suffix_z = [Vector3::z(); 8];
         for k in (0..n).rev() {
             let f = &chain.factors[k];
-            suffix_p[k] = f.rot * suffix_p[k + 1] + f.trans;
-            suffix_z[k] = f.rot * suffix_z[k + 1];
+            if f.translation_only {
+                suffix_p[k] = suffix_p[k + 1] + f.trans;
+                suffix_z[k] = suffix_z[k + 1];
+            } else {
+                suffix_p[k] = f.rot * suffix_p[k + 1] + f.trans;
+                suffix_z[k] = f.rot * suffix_z[k + 1];
+            }
         }
         let mut jac = Matrix6::zeros();
         let mut prefix = Matrix3::identity();
         for k in 0..n {
             let f = &chain.factors[k];
             for &(j, drot, dtrans) in &f.partials[..f.n_partials] {
-                let dp = prefix * (drot * suffix_p[k + 1] + dtrans);
-                let dz = prefix * (drot * suffix_z[k + 1]);
+                let (dp, dz) = if f.translation_only {
+                    (prefix * dtrans, Vector3::zeros())
+                } else {
+                    (prefix * (drot * suffix_p[k + 1] + dtrans), prefix * (drot * suffix_z[k + 1]))
+                };
                 for r in 0..3 {
                     jac[(r, j)] += dp[r];
                     jac[(r + 3, j)] += dz[r];
                 }
             }
-            prefix *= f.rot;
+            if !f.translation_only {
+                prefix *= f.rot;
+            }
         }
         (suffix_p[0], suffix_z[0], jac)
     }
@@ -338,7 +365,11 @@ impl Robot {
     /// tangent), for drawing a swept tube and for collision checks.
     #[must_use]
     pub fn backbone(&self, joints: &Joints, max_spacing_mm: f64) -> Vec<BackbonePoint> {
-        let spacing = if max_spacing_mm.is_finite() && max_spacing_mm > 1e-3 { max_spacing_mm } else { 1e-3 };
+        let spacing = if max_spacing_mm.is_finite() && max_spacing_mm > 1e-3 {
+            max_spacing_mm
+        } else {
+            1e-3
+        };
         let chain = self.chain(joints);
         let mut out = Vec::with_capacity(64);
         let mut rot = Matrix3::identity();
@@ -363,16 +394,44 @@ impl Robot {
         if chain.nested {
             let n = Nested::new(prox, dist, theta_p, joints.q_d_mm);
             pieces[0] = (Piece::Straight(joints.q_p_mm), Section::Proximal);
-            pieces[1] = (Piece::Arc { phi: joints.phi_p_rad, theta: theta_p, s: s_p }, Section::Proximal);
-            pieces[2] = (Piece::Arc { phi: 0.0, theta: n.theta_exposed, s: n.s_exposed }, Section::Distal);
+            pieces[1] = (
+                Piece::Arc {
+                    phi: joints.phi_p_rad,
+                    theta: theta_p,
+                    s: s_p,
+                },
+                Section::Proximal,
+            );
+            pieces[2] = (
+                Piece::Arc {
+                    phi: 0.0,
+                    theta: n.theta_exposed,
+                    s: n.s_exposed,
+                },
+                Section::Distal,
+            );
             pieces[3] = (Piece::Straight(self.tip_offset_mm), Section::Tool);
             np = 4;
         } else {
             let theta_d = chain.theta_d;
             pieces[0] = (Piece::Straight(joints.q_p_mm), Section::Proximal);
-            pieces[1] = (Piece::Arc { phi: joints.phi_p_rad, theta: theta_p, s: s_p }, Section::Proximal);
+            pieces[1] = (
+                Piece::Arc {
+                    phi: joints.phi_p_rad,
+                    theta: theta_p,
+                    s: s_p,
+                },
+                Section::Proximal,
+            );
             pieces[2] = (Piece::Straight(joints.q_d_mm), Section::Distal);
-            pieces[3] = (Piece::Arc { phi: joints.phi_d_rad, theta: theta_d, s: dist.backbone_length_mm(theta_d) }, Section::Distal);
+            pieces[3] = (
+                Piece::Arc {
+                    phi: joints.phi_d_rad,
+                    theta: theta_d,
+                    s: dist.backbone_length_mm(theta_d),
+                },
+                Section::Distal,
+            );
             pieces[4] = (Piece::Straight(self.tip_offset_mm), Section::Tool);
             np = 5;
         }
@@ -559,8 +618,22 @@ mod tests {
         let r = robot();
         for j in [
             Joints::default(),
-            Joints { q_p_mm: 4.0, d_p_mm: 1.5, phi_p_rad: 0.4, q_d_mm: 3.0, d_d_mm: 1.0, phi_d_rad: -1.0 },
-            Joints { q_p_mm: 2.0, d_p_mm: 2.5, phi_p_rad: -2.4, q_d_mm: -4.0, d_d_mm: 0.0, phi_d_rad: 0.0 },
+            Joints {
+                q_p_mm: 4.0,
+                d_p_mm: 1.5,
+                phi_p_rad: 0.4,
+                q_d_mm: 3.0,
+                d_d_mm: 1.0,
+                phi_d_rad: -1.0,
+            },
+            Joints {
+                q_p_mm: 2.0,
+                d_p_mm: 2.5,
+                phi_p_rad: -2.4,
+                q_d_mm: -4.0,
+                d_d_mm: 0.0,
+                phi_d_rad: 0.0,
+            },
         ] {
             let bb = r.backbone(&j, 0.5);
             let last = bb.last().unwrap();
@@ -581,7 +654,14 @@ mod tests {
         let jac = r.jacobian(&Joints::default());
         assert!(jac.singular);
         assert!(jac.rank < 5);
-        let bent = r.jacobian(&Joints { q_p_mm: 5.0, d_p_mm: 1.0, phi_p_rad: 0.3, q_d_mm: 2.0, d_d_mm: 1.2, phi_d_rad: 0.8 });
+        let bent = r.jacobian(&Joints {
+            q_p_mm: 5.0,
+            d_p_mm: 1.0,
+            phi_p_rad: 0.3,
+            q_d_mm: 2.0,
+            d_d_mm: 1.2,
+            phi_d_rad: 0.8,
+        });
         assert!(!bent.singular, "{bent:?}");
         assert_eq!(bent.rank, 5);
         assert!(bent.condition.is_finite());

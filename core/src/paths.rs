@@ -85,7 +85,11 @@ pub fn follow(solver: &IkSolver, targets: &[IkTarget]) -> PathReport {
 
 /// [`follow`], with each solve run through `around` (a caller that times
 /// the solves wraps them there; this crate keeps no clock).
-pub fn follow_with(solver: &IkSolver, targets: &[IkTarget], mut around: impl FnMut(&mut dyn FnMut() -> IkSolution) -> IkSolution) -> PathReport {
+pub fn follow_with(
+    solver: &IkSolver,
+    targets: &[IkTarget],
+    mut around: impl FnMut(&mut dyn FnMut() -> IkSolution) -> IkSolution,
+) -> PathReport {
     let mut prev: Option<crate::Joints> = None;
     let steps = targets
         .iter()

@@ -277,7 +277,13 @@ mod tests {
     #[test]
     fn in_force_applies_the_nested_rule() {
         let r = Robot::default();
-        let j = Joints { d_p_mm: 2.0, q_d_mm: -2.0, d_d_mm: 0.1, phi_d_rad: 1.0, ..Joints::default() };
+        let j = Joints {
+            d_p_mm: 2.0,
+            q_d_mm: -2.0,
+            d_d_mm: 0.1,
+            phi_d_rad: 1.0,
+            ..Joints::default()
+        };
         let f = r.in_force(&j);
         assert_eq!(f, r.forward(&j).joints);
         let free = Joints { q_d_mm: 0.0, ..j };

@@ -97,7 +97,11 @@ impl Raster {
                 if rc < ra.0 || rc > rb.0 {
                     continue;
                 }
-                let z = if rb.0 - ra.0 > 1e-15 { ra.1 + (rc - ra.0) / (rb.0 - ra.0) * (rb.1 - ra.1) } else { ra.1.min(rb.1) };
+                let z = if rb.0 - ra.0 > 1e-15 {
+                    ra.1 + (rc - ra.0) / (rb.0 - ra.0) * (rb.1 - ra.1)
+                } else {
+                    ra.1.min(rb.1)
+                };
                 let z2 = if rb.0 - ra.0 > 1e-15 { z } else { ra.1.max(rb.1) };
                 lo = lo.min(z.min(z2));
                 hi = hi.max(z.max(z2));
@@ -120,7 +124,11 @@ impl Raster {
 }
 
 fn lin(r: crate::config::Range, n: usize, k: usize) -> f64 {
-    if n < 2 { r.mid() } else { r.min + r.width() * k as f64 / (n - 1) as f64 }
+    if n < 2 {
+        r.mid()
+    } else {
+        r.min + r.width() * k as f64 / (n - 1) as f64
+    }
 }
 
 /// The volume for one sampling.
@@ -131,7 +139,9 @@ pub fn workspace_volume(robot: &Robot, opts: &WorkspaceOptions) -> Result<Worksp
     let jr = &robot.joints;
     let width = jr.phi_p_rad.width();
     if width < 2.0 * PI - 1e-9 {
-        return Err(WorkspaceError::PartialRotation { width_deg: width.to_degrees() });
+        return Err(WorkspaceError::PartialRotation {
+            width_deg: width.to_degrees(),
+        });
     }
     let n = opts.samples_per_axis;
     if !(2..=512).contains(&n) {
@@ -168,7 +178,12 @@ pub fn workspace_volume(robot: &Robot, opts: &WorkspaceOptions) -> Result<Worksp
     let fill_grid = |raster: &mut Raster, grid: &[(f64, f64)]| {
         for a in 0..n - 1 {
             for b in 0..n - 1 {
-                let (p00, p01, p10, p11) = (grid[a * n + b], grid[a * n + b + 1], grid[(a + 1) * n + b], grid[(a + 1) * n + b + 1]);
+                let (p00, p01, p10, p11) = (
+                    grid[a * n + b],
+                    grid[a * n + b + 1],
+                    grid[(a + 1) * n + b],
+                    grid[(a + 1) * n + b + 1],
+                );
                 raster.fill([p00, p01, p11]);
                 raster.fill([p00, p11, p10]);
             }
@@ -287,12 +302,24 @@ mod tests {
     #[test]
     fn raster_fills_triangles_and_sweeps_them_along_z() {
         // Sanity of the raster: a filled triangle's area times 2 pi r.
-        let mut r = Raster { cell: 0.1, nr: 200, nz: 400, z0: -20.0, hit: vec![false; 80000], q_lo: 0.0, q_hi: 0.0 };
+        let mut r = Raster {
+            cell: 0.1,
+            nr: 200,
+            nz: 400,
+            z0: -20.0,
+            hit: vec![false; 80000],
+            q_lo: 0.0,
+            q_hi: 0.0,
+        };
         r.fill([(5.0, 0.0), (15.0, 0.0), (5.0, 10.0)]);
         let area: f64 = r.hit.iter().filter(|&&h| h).count() as f64 * 0.01;
         assert!((area - 50.0).abs() < 1.5, "{area}");
         // swept by q_p: a 10 x 10 triangle swept 5 mm adds a 10 x 5 strip
-        let mut s = Raster { q_hi: 5.0, hit: vec![false; 80000], ..r };
+        let mut s = Raster {
+            q_hi: 5.0,
+            hit: vec![false; 80000],
+            ..r
+        };
         s.fill([(5.0, 0.0), (15.0, 0.0), (5.0, 10.0)]);
         let area: f64 = s.hit.iter().filter(|&&h| h).count() as f64 * 0.01;
         assert!((area - 100.0).abs() < 2.0, "{area}");
@@ -302,6 +329,9 @@ mod tests {
     fn partial_rotation_is_refused() {
         let text = crate::config::DEFAULT_ROBOT_TOML.replace("phi_p_deg = [-180.0, 180.0]", "phi_p_deg = [-90.0, 90.0]");
         let r = Robot::from_toml_str(&text).unwrap();
-        assert!(matches!(workspace_volume(&r, &WorkspaceOptions::default()), Err(WorkspaceError::PartialRotation { .. })));
+        assert!(matches!(
+            workspace_volume(&r, &WorkspaceOptions::default()),
+            Err(WorkspaceError::PartialRotation { .. })
+        ));
     }
 }

@@ -10,7 +10,14 @@ use nalgebra::Unit;
 fn ten_thousand_random_targets() {
     let robot = Robot::default();
     let ik = IkSolver::new(&robot);
-    let seed = Joints { q_p_mm: 5.0, d_p_mm: 1.4, phi_p_rad: 0.0, q_d_mm: 2.0, d_d_mm: 1.1, phi_d_rad: 0.0 };
+    let seed = Joints {
+        q_p_mm: 5.0,
+        d_p_mm: 1.4,
+        phi_p_rad: 0.0,
+        q_d_mm: 2.0,
+        d_d_mm: 1.1,
+        phi_d_rad: 0.0,
+    };
     let mut rng = SplitMix(20261212);
     let n = 10_000;
     let mut ok = 0;
@@ -21,7 +28,10 @@ fn ten_thousand_random_targets() {
     for _ in 0..n {
         let j = random_joints(&robot, &mut rng);
         let f = robot.forward(&j);
-        let t = IkTarget { tip_in_base: f.tip_in_base(), z_in_base: Some(Unit::new_normalize(f.tip_z_in_base())) };
+        let t = IkTarget {
+            tip_in_base: f.tip_in_base(),
+            z_in_base: Some(Unit::new_normalize(f.tip_z_in_base())),
+        };
         let s = ik.solve(&t, Some(&seed));
         check_in_range(&robot, &s.joints).unwrap();
         assert!(s.p_err_mm.is_finite() && s.z_err.unwrap().is_finite());

@@ -23,7 +23,14 @@ fn joints() -> impl Strategy<Value = Joints> {
         r.phi_d_rad.min..=r.phi_d_rad.max,
     )
         .prop_map(|(q_p_mm, d_p_mm, phi_p_rad, q_d_mm, d_d_mm, phi_d_rad)| {
-            robot().in_force(&Joints { q_p_mm, d_p_mm, phi_p_rad, q_d_mm, d_d_mm, phi_d_rad })
+            robot().in_force(&Joints {
+                q_p_mm,
+                d_p_mm,
+                phi_p_rad,
+                q_d_mm,
+                d_d_mm,
+                phi_d_rad,
+            })
         })
 }
 

@@ -42,7 +42,13 @@ pub fn check_in_range(robot: &Robot, j: &Joints) -> Result<(), String> {
     let v = j.to_vector();
     for (i, r) in robot.joints.as_array().iter().enumerate() {
         if !(v[i] >= r.min - 1e-12 && v[i] <= r.max + 1e-12) {
-            return Err(format!("{} = {} outside [{}, {}]", dissector_core::kinematics::joint::NAMES[i], v[i], r.min, r.max));
+            return Err(format!(
+                "{} = {} outside [{}, {}]",
+                dissector_core::kinematics::joint::NAMES[i],
+                v[i],
+                r.min,
+                r.max
+            ));
         }
     }
     if j.is_nested() && robot.in_force(j) != *j {

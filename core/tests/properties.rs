@@ -89,6 +89,21 @@ proptest! {
     }
 
     #[test]
+    fn tip_offset_extends_along_the_tip_axis_and_the_jacobian_follows(j in joints(), offset in 0.0..20.0f64) {
+        let base = robot();
+        let text = dissector_core::config::DEFAULT_ROBOT_TOML.replace("tip_offset_mm = 0.0", &format!("tip_offset_mm = {offset}"));
+        let r = Robot::from_toml_str(&text).unwrap();
+        let (f0, f1) = (base.forward(&j), r.forward(&j));
+        let expected = f0.tip_in_base() + f0.tip_z_in_base() * offset;
+        prop_assert!((f1.tip_in_base() - expected).norm() < 1e-12);
+        let (_, _, jac) = r.forward_with_jacobian(&j);
+        let (_, _, jac0) = base.forward_with_jacobian(&j);
+        // d(P + offset z)/dQ = dP/dQ + offset dz/dQ
+        let expect = jac0.fixed_rows::<3>(0) + jac0.fixed_rows::<3>(3) * offset;
+        prop_assert!((jac.fixed_rows::<3>(0) - expect).amax() < 1e-9);
+    }
+
+    #[test]
     fn transmission_round_trips(j in joints()) {
         let r = robot();
         let back = r.joints_from_motor_angles(&r.motor_angles(&j));

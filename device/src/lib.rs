@@ -6,5 +6,6 @@
 //! explicitly between wire types and the kinematic types of
 //! `dissector_core`. It is filled by its own issue ("`device`: actuation-unit
 //! protocol, serial and UDP transports, the simulated unit, the wireless
-//! joystick link"); until then it holds nothing, and the console runs no
-//! hardware.
+//! joystick link"); so far it holds the wire protocol.
+
+pub mod protocol;

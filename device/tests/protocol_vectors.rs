@@ -1,0 +1,171 @@
+//! The test vectors of `docs/protocol.md` are what the encoder produces, and
+//! decode back to their messages.
+
+use dissector_device::protocol::*;
+
+/// The documented vectors: name, sequence number, message.
+pub fn vectors() -> Vec<(&'static str, u16, Result<Command, Report>)> {
+    let telemetry = Telemetry {
+        unit_time_us: 1_000_000,
+        state: UnitState::Enabled,
+        fault_bits: 0,
+        reason: reason::NONE,
+        last_seq: 7,
+        motors: [
+            MotorTelemetry {
+                motor_counts: 100,
+                magnetic_counts: 800,
+                magnetic_angle: 800,
+                magnitude: 4000,
+                diag: diag::OCF,
+                current_ma: 50,
+                state: 1,
+            },
+            MotorTelemetry {
+                motor_counts: -1,
+                magnetic_counts: -8,
+                magnetic_angle: 16376,
+                magnitude: 4000,
+                diag: diag::OCF,
+                current_ma: -3,
+                state: 1,
+            },
+            MotorTelemetry::default(),
+            MotorTelemetry::default(),
+            MotorTelemetry::default(),
+            MotorTelemetry {
+                motor_counts: 0,
+                magnetic_counts: 16384,
+                magnetic_angle: 0,
+                magnitude: 3900,
+                diag: diag::OCF,
+                current_ma: 0,
+                state: 2,
+            },
+        ],
+        hall: [2048, 300],
+    };
+    vec![
+        ("hello", 0, Ok(Command::Hello)),
+        ("heartbeat", 1, Ok(Command::Heartbeat)),
+        ("enable", 2, Ok(Command::Enable)),
+        ("disable", 3, Ok(Command::Disable)),
+        ("estop", 4, Ok(Command::EStop)),
+        ("reset_estop", 5, Ok(Command::ResetEStop)),
+        (
+            "motor_targets",
+            6,
+            Ok(Command::MotorTargets([
+                MotorTarget {
+                    position_counts: 0,
+                    max_velocity_cps: 1000,
+                },
+                MotorTarget {
+                    position_counts: 1,
+                    max_velocity_cps: 1000,
+                },
+                MotorTarget {
+                    position_counts: -1,
+                    max_velocity_cps: 1000,
+                },
+                MotorTarget {
+                    position_counts: 300,
+                    max_velocity_cps: 1000,
+                },
+                MotorTarget {
+                    position_counts: -300,
+                    max_velocity_cps: 1000,
+                },
+                MotorTarget {
+                    position_counts: 1_000_000,
+                    max_velocity_cps: 200_000,
+                },
+            ])),
+        ),
+        (
+            "home",
+            7,
+            Ok(Command::Home {
+                axis: 1,
+                target: MotorTarget {
+                    position_counts: -20000,
+                    max_velocity_cps: 500,
+                },
+            }),
+        ),
+        (
+            "hello_reply",
+            0,
+            Err(Report::HelloReply {
+                protocol_version: 1,
+                serial: "DSX-0001".into(),
+                firmware: [1, 0, 2],
+            }),
+        ),
+        ("telemetry", 258, Err(Report::Telemetry(Box::new(telemetry)))),
+        (
+            "nack",
+            9,
+            Err(Report::Nack {
+                seq: 6,
+                reason: reason::ESTOP_COMMANDED,
+            }),
+        ),
+    ]
+}
+
+fn hex(b: &[u8]) -> String {
+    b.iter().map(|x| format!("{x:02x}")).collect::<Vec<_>>().join(" ")
+}
+
+fn encoded(seq: u16, m: &Result<Command, Report>) -> (Vec<u8>, Vec<u8>) {
+    match m {
+        Ok(c) => (command_frame(seq, c), encode_command(seq, c)),
+        Err(r) => (report_frame(seq, r), encode_report(seq, r)),
+    }
+}
+
+/// `name -> (frame, wire)` as written in the document.
+fn documented() -> std::collections::HashMap<String, (String, String)> {
+    let doc = include_str!("../../docs/protocol.md");
+    let mut out = std::collections::HashMap::new();
+    let mut name = None;
+    let mut frame = None;
+    for line in doc.lines() {
+        if let Some(n) = line.strip_prefix("vector ") {
+            name = Some(n.trim().to_owned());
+        } else if let Some(f) = line.strip_prefix("frame: ") {
+            frame = Some(f.trim().to_owned());
+        } else if let Some(w) = line.strip_prefix("wire:  ") {
+            out.insert(
+                name.take().expect("vector name"),
+                (frame.take().expect("frame line"), w.trim().to_owned()),
+            );
+        }
+    }
+    out
+}
+
+#[test]
+fn documented_vectors_match_the_encoder() {
+    let doc = documented();
+    let mut missing = Vec::new();
+    for (name, seq, m) in vectors() {
+        let (frame, wire) = encoded(seq, &m);
+        match doc.get(name) {
+            None => missing.push(format!("vector {name}\nframe: {}\nwire:  {}\n", hex(&frame), hex(&wire))),
+            Some((f, w)) => {
+                assert_eq!(*f, hex(&frame), "frame of {name}");
+                assert_eq!(*w, hex(&wire), "wire bytes of {name}");
+                // and they decode back
+                let w = &wire[..wire.len() - 1];
+                match &m {
+                    Ok(c) => assert_eq!(decode_command(w).unwrap().message, *c),
+                    Err(r) => assert_eq!(decode_report(w).unwrap().message, *r),
+                }
+            }
+        }
+    }
+    assert!(missing.is_empty(), "vectors missing from docs/protocol.md:\n{}", missing.join("\n"));
+    assert_eq!(doc.len(), vectors().len(), "docs/protocol.md has vectors the test does not know");
+}

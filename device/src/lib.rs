@@ -9,3 +9,4 @@
 //! joystick link"); so far it holds the wire protocol.
 
 pub mod protocol;
+pub mod sim;

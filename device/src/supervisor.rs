@@ -1,0 +1,403 @@
+//! The console-side safety supervisor: the only path from a joint target to
+//! the motors.
+//!
+//! Every tick it takes what the unit reported, then turns the wanted joints
+//! into motor targets only through: the joint ranges and the nested rule,
+//! a velocity and an acceleration limit per joint, a tracking-error check
+//! against the joints measured from the encoders, the link watchdog, the
+//! unit's own faults and a latched e-stop. Anything wrong turns into a
+//! [`Fault`] that says, in words, what happened; the drives are disabled and
+//! stay so until [`Device::reset`] and [`Device::enable`].
+
+use crate::link::{Link, LinkError, LinkEvent, LinkState, Transport, UnitInfo};
+use crate::protocol::{Command, MotorTarget, Telemetry, UnitState, fault};
+use dissector_core::kinematics::joint;
+use dissector_core::{Joints, Robot};
+use nalgebra::Vector6;
+use std::fmt;
+
+/// Limits of the supervisor, per joint in [`Joints::to_vector`] order
+/// (mm, rad).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SupervisorConfig {
+    pub max_velocity: [f64; 6],
+    pub max_acceleration: [f64; 6],
+    /// Commanded minus measured beyond this ...
+    pub tracking_limit: [f64; 6],
+    /// ... for this long is a tracking fault.
+    pub tracking_time_us: u64,
+    /// Velocity limit handed to the unit with each motor target, counts/s.
+    pub motor_velocity_cps: u32,
+    /// Heartbeat period when nothing moves.
+    pub heartbeat_us: u64,
+}
+
+impl Default for SupervisorConfig {
+    fn default() -> Self {
+        Self {
+            max_velocity: [10.0, 3.0, 3.0, 10.0, 3.0, 3.0],
+            max_acceleration: [100.0, 30.0, 30.0, 100.0, 30.0, 30.0],
+            tracking_limit: [0.5, 0.3, 0.2, 0.5, 0.3, 0.2],
+            tracking_time_us: 200_000,
+            motor_velocity_cps: 16384 * 150,
+            heartbeat_us: 20_000,
+        }
+    }
+}
+
+/// Something that stopped the drives, in words a person can act on.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Fault {
+    /// No valid frame from the unit for longer than the link timeout.
+    LinkLost,
+    /// The unit answers with another protocol version.
+    Incompatible { version: u8 },
+    /// The transport failed.
+    Transport(String),
+    /// The unit reported a fault.
+    Unit { bits: u32, reason: u16 },
+    /// The operator pressed e-stop.
+    EStop,
+    /// A joint is not where it was commanded.
+    Tracking { joint: usize, error: f64 },
+}
+
+fn unit_reason(reason: u16) -> String {
+    use crate::protocol::reason as r;
+    let motor = |k: u16| {
+        dissector_core::transmission::Motor::ALL
+            .get(usize::from(k & 0xff))
+            .map_or("?", |m| m.name())
+    };
+    match reason {
+        r::NONE => "no reason given".into(),
+        r::WATCHDOG_EXPIRED => "its watchdog expired (no valid command for 100 ms)".into(),
+        r::ESTOP_COMMANDED => "e-stop".into(),
+        x if x & 0xff00 == r::STALL => format!("the {} motor stalled", motor(x)),
+        x if x & 0xff00 == r::ENCODER_LOST => format!("the {} magnetic encoder stopped answering", motor(x)),
+        x if x & 0xff00 == r::ENCODER_MISMATCH => format!("the {} encoders disagree (slipping gear?)", motor(x)),
+        x if x & 0xff00 == r::WEAK_MAGNET => format!("the {} encoder magnet is too weak", motor(x)),
+        x if x & 0xff00 == r::HALL_MISSING => {
+            format!(
+                "no hall signal on the {} translation axis",
+                if x & 0xff == 0 { "proximal" } else { "distal" }
+            )
+        }
+        x => format!("reason code 0x{x:04x}"),
+    }
+}
+
+impl fmt::Display for Fault {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Fault::LinkLost => write!(f, "Link to the actuation unit lost: drives stopped. Reconnecting."),
+            Fault::Incompatible { version } => {
+                write!(
+                    f,
+                    "The actuation unit speaks protocol version {version}; this console speaks {}.",
+                    crate::protocol::PROTOCOL_VERSION
+                )
+            }
+            Fault::Transport(e) => write!(f, "Link error: {e}"),
+            Fault::Unit { reason, .. } => write!(f, "The actuation unit stopped: {}.", unit_reason(*reason)),
+            Fault::EStop => write!(f, "E-stop pressed: drives off until reset."),
+            Fault::Tracking { joint, error } => {
+                write!(f, "Joint {} is {error:.3} off its command: drives stopped.", joint::NAMES[*joint])
+            }
+        }
+    }
+}
+
+/// What the console shows of the device, as one value.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DeviceSnapshot {
+    pub link: LinkState,
+    pub unit: Option<UnitInfo>,
+    pub unit_state: Option<UnitState>,
+    pub enabled: bool,
+    pub estop: bool,
+    pub faults: Vec<Fault>,
+    /// The joints last sent (rate-limited, in range, nested rule applied).
+    pub commanded: Option<Joints>,
+    /// The joints measured from the magnetic encoders.
+    pub measured: Option<Joints>,
+    /// A joint was held at its range or rate limit on the last tick.
+    pub limited: [bool; 6],
+    pub telemetry: Option<Telemetry>,
+}
+
+/// The device: link plus supervisor.
+pub struct Device<T = Box<dyn Transport>> {
+    link: Link<T>,
+    robot: Robot,
+    cfg: SupervisorConfig,
+    want_enabled: bool,
+    estop: bool,
+    faults: Vec<Fault>,
+    commanded: Option<Vector6<f64>>,
+    velocity: Vector6<f64>,
+    measured: Option<Joints>,
+    telemetry: Option<Telemetry>,
+    limited: [bool; 6],
+    last_tick_us: Option<u64>,
+    last_send_us: u64,
+    tracking_since: [Option<u64>; 6],
+    pending: Vec<Command>,
+    /// Sequence number of a reset the unit has not yet acknowledged (its
+    /// telemetry's `last_seq` has not reached it): older fault reports are
+    /// from before the reset.
+    reset_seq: Option<u16>,
+}
+
+impl<T: Transport> Device<T> {
+    #[must_use]
+    pub fn new(link: Link<T>, robot: Robot, cfg: SupervisorConfig) -> Self {
+        Self {
+            link,
+            robot,
+            cfg,
+            want_enabled: false,
+            estop: false,
+            faults: Vec::new(),
+            commanded: None,
+            velocity: Vector6::zeros(),
+            measured: None,
+            telemetry: None,
+            limited: [false; 6],
+            last_tick_us: None,
+            last_send_us: 0,
+            tracking_since: [None; 6],
+            pending: Vec::new(),
+            reset_seq: None,
+        }
+    }
+
+    #[must_use]
+    pub fn link(&self) -> &Link<T> {
+        &self.link
+    }
+    pub fn link_mut(&mut self) -> &mut Link<T> {
+        &mut self.link
+    }
+    #[must_use]
+    pub fn robot(&self) -> &Robot {
+        &self.robot
+    }
+
+    /// Asks for drives on; refused (false, with the reason in the faults)
+    /// while a fault or the e-stop is active, or before the encoders are read.
+    pub fn enable(&mut self) -> bool {
+        if self.estop || !self.faults.is_empty() || self.measured.is_none() || *self.link.state() != LinkState::Connected {
+            return false;
+        }
+        self.want_enabled = true;
+        self.commanded = None; // start from where the tube is
+        self.pending.push(Command::Enable);
+        true
+    }
+
+    pub fn disable(&mut self) {
+        self.want_enabled = false;
+        self.commanded = None;
+        self.pending.push(Command::Disable);
+    }
+
+    /// Latched e-stop: drives off now, until [`Device::reset`].
+    pub fn estop(&mut self) {
+        self.estop = true;
+        self.want_enabled = false;
+        self.commanded = None;
+        if !self.faults.contains(&Fault::EStop) {
+            self.faults.push(Fault::EStop);
+        }
+        // straight to the wire, not at the next tick
+        let _ = self.link.send(&Command::EStop);
+    }
+
+    /// Clears the e-stop and faults (console and unit); drives stay off.
+    pub fn reset(&mut self) {
+        self.estop = false;
+        self.faults.clear();
+        self.tracking_since = [None; 6];
+        self.pending.push(Command::ResetEStop);
+    }
+
+    fn fault(&mut self, f: Fault) {
+        if !self.faults.contains(&f) {
+            self.faults.push(f);
+        }
+        if self.want_enabled {
+            self.want_enabled = false;
+            self.commanded = None;
+            self.pending.push(Command::Disable);
+        }
+    }
+
+    /// One control tick: read the unit, then send motor targets towards
+    /// `target` (or a heartbeat). `target = None` holds the last command.
+    pub fn tick(&mut self, now_us: u64, target: Option<&Joints>) -> DeviceSnapshot {
+        let dt = self.last_tick_us.map_or(0.0, |t| now_us.saturating_sub(t) as f64 * 1e-6);
+        self.last_tick_us = Some(now_us);
+        match self.link.poll(now_us) {
+            Ok(events) => {
+                for e in events {
+                    self.on_event(now_us, e);
+                }
+            }
+            Err(e) => self.fault(Fault::Transport(e.to_string())),
+        }
+        if let LinkState::Incompatible { version } = *self.link.state() {
+            self.fault(Fault::Incompatible { version });
+        }
+        let _ = self.send_tick(now_us, dt, target);
+        self.snapshot()
+    }
+
+    fn on_event(&mut self, now_us: u64, e: LinkEvent) {
+        match e {
+            LinkEvent::Connected(_) => {
+                self.faults.retain(|f| *f != Fault::LinkLost);
+            }
+            LinkEvent::Lost => self.fault(Fault::LinkLost),
+            LinkEvent::Telemetry(t) => {
+                let counts: [i64; 6] = std::array::from_fn(|i| i64::from(t.motors[i].magnetic_counts));
+                let measured = self.robot.joints_from_magnetic_counts(&counts);
+                self.measured = Some(measured);
+                if let Some(rs) = self.reset_seq {
+                    if t.last_seq.wrapping_sub(rs) < 32768 {
+                        self.reset_seq = None;
+                    }
+                }
+                let stale = self.reset_seq.is_some() || self.pending.contains(&Command::ResetEStop);
+                if t.fault_bits != 0 && !stale && !(t.fault_bits == fault::ESTOP && self.estop) {
+                    self.fault(Fault::Unit {
+                        bits: t.fault_bits,
+                        reason: t.reason,
+                    });
+                }
+                self.check_tracking(now_us, &measured);
+                self.telemetry = Some(*t);
+            }
+            LinkEvent::Nack { .. } | LinkEvent::BadFrame => {}
+        }
+    }
+
+    fn check_tracking(&mut self, now_us: u64, measured: &Joints) {
+        let (Some(cmd), true) = (self.commanded, self.want_enabled) else {
+            self.tracking_since = [None; 6];
+            return;
+        };
+        let m = self.robot.in_force(measured).to_vector();
+        for i in 0..6 {
+            let err = (cmd[i] - m[i]).abs();
+            if err > self.cfg.tracking_limit[i] {
+                let since = *self.tracking_since[i].get_or_insert(now_us);
+                if now_us.saturating_sub(since) >= self.cfg.tracking_time_us {
+                    self.fault(Fault::Tracking { joint: i, error: err });
+                }
+            } else {
+                self.tracking_since[i] = None;
+            }
+        }
+    }
+
+    fn send_tick(&mut self, now_us: u64, dt: f64, target: Option<&Joints>) -> Result<(), LinkError> {
+        let pending = std::mem::take(&mut self.pending);
+        for c in &pending {
+            let seq = self.link.send(c)?;
+            if *c == Command::ResetEStop {
+                self.reset_seq = Some(seq);
+            }
+            self.last_send_us = now_us;
+        }
+        self.limited = [false; 6];
+        let moving = self.want_enabled && self.faults.is_empty() && !self.estop && *self.link.state() == LinkState::Connected;
+        if moving {
+            if let Some(measured) = self.measured {
+                let start = *self.commanded.get_or_insert_with(|| self.robot.in_force(&measured).to_vector());
+                let goal = target.map_or(start, |t| self.clamp_to_ranges(t));
+                let next = self.rate_limit(&start, &goal, dt);
+                let next = self.robot.in_force(&Joints::from_vector(&next)).to_vector();
+                self.commanded = Some(next);
+                let cmd = self.motor_targets(&Joints::from_vector(&next));
+                self.link.send(&cmd)?;
+                self.last_send_us = now_us;
+                return Ok(());
+            }
+        }
+        if now_us.saturating_sub(self.last_send_us) >= self.cfg.heartbeat_us && *self.link.state() == LinkState::Connected {
+            self.link.send(&Command::Heartbeat)?;
+            self.last_send_us = now_us;
+        }
+        Ok(())
+    }
+
+    /// Joint ranges and the nested rule.
+    fn clamp_to_ranges(&mut self, t: &Joints) -> Vector6<f64> {
+        let ranges = self.robot.joints.as_array();
+        let v = t.to_vector();
+        let mut out = Vector6::zeros();
+        for i in 0..6 {
+            let x = if v[i].is_finite() {
+                v[i]
+            } else {
+                self.commanded.map_or(ranges[i].mid(), |c| c[i])
+            };
+            out[i] = ranges[i].clamp(x);
+            if out[i] != x {
+                self.limited[i] = true;
+            }
+        }
+        self.robot.in_force(&Joints::from_vector(&out)).to_vector()
+    }
+
+    /// At most `max_velocity` and `max_acceleration` per joint over `dt`.
+    fn rate_limit(&mut self, from: &Vector6<f64>, to: &Vector6<f64>, dt: f64) -> Vector6<f64> {
+        if dt <= 0.0 {
+            self.velocity = Vector6::zeros();
+            return *from;
+        }
+        let mut next = *from;
+        for i in 0..6 {
+            let want_v = (to[i] - from[i]) / dt;
+            let vmax = self.cfg.max_velocity[i];
+            let amax = self.cfg.max_acceleration[i];
+            // slow enough to stop at the goal: v <= sqrt(2 a d)
+            let stop_v = (2.0 * amax * (to[i] - from[i]).abs()).sqrt();
+            let v_cap = vmax.min(stop_v.max(amax * dt));
+            let v = want_v.clamp(-v_cap, v_cap);
+            let v = v.clamp(self.velocity[i] - amax * dt, self.velocity[i] + amax * dt);
+            if (v - want_v).abs() > 1e-12 {
+                self.limited[i] = true;
+            }
+            self.velocity[i] = v;
+            next[i] = from[i] + v * dt;
+        }
+        next
+    }
+
+    fn motor_targets(&self, j: &Joints) -> Command {
+        let angles = self.robot.motor_angles(j);
+        let counts = Robot::counts_from_motor_angles(&angles, self.robot.transmission.magnetic_counts_per_turn);
+        Command::MotorTargets(std::array::from_fn(|i| MotorTarget {
+            position_counts: counts[i].clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32,
+            max_velocity_cps: self.cfg.motor_velocity_cps,
+        }))
+    }
+
+    #[must_use]
+    pub fn snapshot(&self) -> DeviceSnapshot {
+        DeviceSnapshot {
+            link: self.link.state().clone(),
+            unit: self.link.unit().cloned(),
+            unit_state: self.telemetry.as_ref().map(|t| t.state),
+            enabled: self.want_enabled,
+            estop: self.estop,
+            faults: self.faults.clone(),
+            commanded: self.commanded.map(|c| Joints::from_vector(&c)),
+            measured: self.measured,
+            limited: self.limited,
+            telemetry: self.telemetry.clone(),
+        }
+    }
+}

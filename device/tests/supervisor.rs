@@ -1,0 +1,250 @@
+//! The console-side supervisor and link against the in-process simulated
+//! unit, on a simulated clock: each link and unit fault ends in its safe
+//! state with its reason; both watchdogs stop the drives within 100 ms.
+
+use dissector_core::{Joints, Robot};
+use dissector_device::link::{FaultyTransport, Link, LinkFaults, LinkState, LinkTiming, SimTransport};
+use dissector_device::protocol::UnitState;
+use dissector_device::sim::{SimConfig, SimUnit, UnitFault};
+use dissector_device::supervisor::{Device, DeviceSnapshot, Fault, SupervisorConfig};
+
+const TICK_US: u64 = 1000;
+
+struct Rig {
+    dev: Device<FaultyTransport<SimTransport>>,
+    now_us: u64,
+}
+
+impl Rig {
+    fn new(faults: LinkFaults, sim: SimConfig, sup: SupervisorConfig) -> Self {
+        let unit = SimUnit::calibrated(sim, 1);
+        let t = FaultyTransport::new(SimTransport::new(unit), faults, 99);
+        let link = Link::new(t, LinkTiming::default());
+        Self {
+            dev: Device::new(link, Robot::default(), sup),
+            now_us: 0,
+        }
+    }
+    fn plain() -> Self {
+        Self::new(LinkFaults::default(), SimConfig::default(), SupervisorConfig::default())
+    }
+    fn run(&mut self, ms: u64, target: Option<&Joints>) -> DeviceSnapshot {
+        let mut s = self.dev.snapshot();
+        for _ in 0..ms {
+            self.now_us += TICK_US;
+            s = self.dev.tick(self.now_us, target);
+        }
+        s
+    }
+    fn faulty(&mut self) -> &mut FaultyTransport<SimTransport> {
+        self.dev.link_mut().transport_mut()
+    }
+    fn unit(&mut self) -> &mut SimUnit {
+        &mut self.faulty().inner_mut().unit
+    }
+    /// Connected and enabled.
+    fn ready(&mut self) {
+        let s = self.run(20, None);
+        assert_eq!(s.link, LinkState::Connected, "{s:?}");
+        assert!(s.measured.is_some());
+        assert!(self.dev.enable(), "{:?}", self.dev.snapshot().faults);
+        self.run(5, None);
+    }
+}
+
+fn target() -> Joints {
+    Joints {
+        q_p_mm: 4.0,
+        d_p_mm: 1.5,
+        phi_p_rad: 0.5,
+        q_d_mm: 3.0,
+        d_d_mm: 1.2,
+        phi_d_rad: -0.8,
+    }
+}
+
+fn close(a: &Joints, b: &Joints, tol: f64) -> bool {
+    (a.to_vector() - b.to_vector()).amax() < tol
+}
+
+#[test]
+fn connects_enables_and_follows_within_the_rate_limits() {
+    let mut r = Rig::plain();
+    r.ready();
+    let t = target();
+    let mut prev = r.dev.snapshot().commanded.unwrap();
+    let cfg = SupervisorConfig::default();
+    for _ in 0..3000 {
+        let s = r.run(1, Some(&t));
+        let c = s.commanded.unwrap();
+        let step = c.to_vector() - prev.to_vector();
+        for i in 0..6 {
+            assert!(step[i].abs() <= cfg.max_velocity[i] * 1e-3 + 1e-9, "joint {i} stepped {}", step[i]);
+        }
+        prev = c;
+    }
+    let s = r.dev.snapshot();
+    assert!(s.faults.is_empty(), "{:?}", s.faults);
+    assert!(close(&s.commanded.unwrap(), &t, 1e-9), "{:?}", s.commanded);
+    assert!(close(&s.measured.unwrap(), &t, 2e-3), "measured {:?}", s.measured);
+    assert_eq!(s.unit.unwrap().serial, "SIM-0001");
+}
+
+#[test]
+fn out_of_range_and_nested_targets_are_clamped() {
+    let mut r = Rig::plain();
+    r.ready();
+    let wild = Joints {
+        q_p_mm: 50.0,
+        d_p_mm: 1.0,
+        phi_p_rad: 0.0,
+        q_d_mm: -2.0,
+        d_d_mm: 2.0,
+        phi_d_rad: 1.0,
+    };
+    let s = r.run(4000, Some(&wild));
+    let c = s.commanded.unwrap();
+    assert_eq!(c.q_p_mm, 10.0);
+    assert_eq!(c.phi_d_rad, 0.0, "nested: phi_d forced to 0");
+    assert_eq!(Robot::default().in_force(&c), c);
+    assert!(s.limited[0]);
+}
+
+#[test]
+fn link_watchdog_and_unit_watchdog_stop_within_100_ms() {
+    let mut r = Rig::plain();
+    r.ready();
+    r.run(200, Some(&target()));
+    let cut = r.now_us;
+    r.faulty().faults.cut_at_us = Some(cut);
+    // console side: link lost no later than 100 ms (+ one tick) after the cut
+    let mut lost_at = None;
+    for _ in 0..150 {
+        let s = r.run(1, Some(&target()));
+        if lost_at.is_none() && s.faults.contains(&Fault::LinkLost) {
+            lost_at = Some(r.now_us);
+            assert!(!s.enabled);
+        }
+    }
+    let lost_at = lost_at.expect("link lost detected");
+    assert!(lost_at - cut <= 100_000 + TICK_US, "detected after {} us", lost_at - cut);
+    // unit side: its own watchdog has turned the drives off
+    assert_eq!(r.unit().state(), UnitState::Faulted);
+    let v: f64 = (0..6).map(|m| r.unit().motor_velocity_cps(m).abs()).sum();
+    assert!(v < 1.0, "motors still moving: {v}");
+    let text = Fault::LinkLost.to_string();
+    assert!(text.contains("lost"), "{text}");
+}
+
+#[test]
+fn reconnects_without_restarting_and_needs_a_reset() {
+    let mut r = Rig::plain();
+    r.ready();
+    r.faulty().faults.cut_at_us = Some(r.now_us);
+    r.run(300, None);
+    assert_eq!(r.dev.snapshot().link, LinkState::Lost);
+    r.faulty().faults.cut_at_us = None;
+    let s = r.run(100, None);
+    assert_eq!(s.link, LinkState::Connected);
+    // the unit's watchdog fired meanwhile: it says so, and enable waits for a reset
+    assert!(s.faults.iter().any(|f| matches!(f, Fault::Unit { .. })), "{:?}", s.faults);
+    assert!(s.faults.iter().any(|f| f.to_string().contains("watchdog")), "{:?}", s.faults);
+    assert!(!r.dev.enable());
+    r.dev.reset();
+    r.run(20, None);
+    assert!(r.dev.enable(), "{:?}", r.dev.snapshot().faults);
+    let s = r.run(2000, Some(&target()));
+    assert!(s.faults.is_empty());
+    assert!(close(&s.measured.unwrap(), &target(), 5e-3));
+}
+
+#[test]
+fn estop_is_latched_until_reset() {
+    let mut r = Rig::plain();
+    r.ready();
+    r.run(100, Some(&target()));
+    r.dev.estop();
+    let s = r.run(10, Some(&target()));
+    assert!(s.estop && !s.enabled);
+    assert_eq!(r.unit().state(), UnitState::EStopped);
+    assert!(!r.dev.enable());
+    r.run(200, Some(&target()));
+    assert_eq!(r.unit().state(), UnitState::EStopped, "still latched");
+    r.dev.reset();
+    r.run(10, None);
+    assert_eq!(r.unit().state(), UnitState::Idle);
+    assert!(r.dev.enable());
+}
+
+#[test]
+fn corrupted_duplicated_and_delayed_frames_do_not_move_the_robot_wrongly() {
+    let faults = LinkFaults {
+        corrupt: 0.2,
+        duplicate: 0.2,
+        delay: 0.2,
+        delay_us: 3000,
+        drop: 0.05,
+        cut_at_us: None,
+    };
+    let mut r = Rig::new(faults, SimConfig::default(), SupervisorConfig::default());
+    r.ready();
+    let s = r.run(4000, Some(&target()));
+    assert!(s.faults.is_empty(), "{:?}", s.faults);
+    assert!(close(&s.measured.unwrap(), &target(), 5e-3), "{:?}", s.measured);
+    assert!(r.unit().rejected_frames > 100, "corrupted frames reached and were rejected");
+    assert!(r.dev.link().bad_frames > 100);
+}
+
+#[test]
+fn a_link_that_drops_everything_ends_in_link_lost() {
+    let mut r = Rig::plain();
+    r.ready();
+    r.faulty().faults.drop = 1.0;
+    let s = r.run(200, Some(&target()));
+    assert!(s.faults.contains(&Fault::LinkLost));
+    assert!(!s.enabled);
+}
+
+#[test]
+fn a_delay_longer_than_the_watchdog_ends_in_link_lost() {
+    let mut r = Rig::plain();
+    r.ready();
+    r.faulty().faults.delay = 1.0;
+    r.faulty().faults.delay_us = 150_000;
+    let s = r.run(300, Some(&target()));
+    assert!(s.faults.contains(&Fault::LinkLost), "{:?}", s.faults);
+}
+
+#[test]
+fn unit_faults_stop_the_drives_and_say_why() {
+    for (f, words) in [
+        (UnitFault::Stall(2), "proximal lead motor stalled"),
+        (UnitFault::EncoderLoss(0), "proximal spline magnetic encoder stopped answering"),
+        (UnitFault::Slip(4), "distal thread encoders disagree"),
+        (UnitFault::WeakMagnet(5), "distal lead encoder magnet is too weak"),
+    ] {
+        let mut r = Rig::plain();
+        r.ready();
+        r.unit().inject(f);
+        let s = r.run(1500, Some(&target()));
+        let text: Vec<String> = s.faults.iter().map(ToString::to_string).collect();
+        assert!(text.iter().any(|t| t.contains(words)), "{f:?}: {text:?}");
+        assert!(!s.enabled, "{f:?}");
+        assert_eq!(r.unit().state(), UnitState::Faulted, "{f:?}");
+    }
+}
+
+#[test]
+fn a_joint_that_does_not_follow_is_a_tracking_fault() {
+    // A sluggish unit (motors at a tenth of the speed the supervisor allows).
+    let sim = SimConfig {
+        max_velocity_cps: 16384.0 * 2.0,
+        ..SimConfig::default()
+    };
+    let mut r = Rig::new(LinkFaults::default(), sim, SupervisorConfig::default());
+    r.ready();
+    let s = r.run(2000, Some(&target()));
+    assert!(s.faults.iter().any(|f| matches!(f, Fault::Tracking { .. })), "{:?}", s.faults);
+    assert!(s.faults.iter().any(|f| f.to_string().contains("off its command")));
+    assert!(!s.enabled);
+}

@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 mod kin;
+mod sim_cmd;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -28,12 +29,15 @@ struct Cli {
 enum Command {
     /// The kinematics core, headless: JSON lines in, JSON lines out.
     Kin(kin::KinArgs),
+    /// The simulated actuation unit, serving the real protocol on a serial port or UDP.
+    Sim(sim_cmd::SimArgs),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Some(Command::Kin(args)) => kin::run(args),
+        Some(Command::Sim(args)) => sim_cmd::run(args),
         None => {
             // The teleoperation screen (and with it demo mode and device
             // configs) is its own piece of work; until it lands, say so

@@ -10,5 +10,6 @@
 
 pub mod link;
 pub mod protocol;
+pub mod server;
 pub mod sim;
 pub mod supervisor;

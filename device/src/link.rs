@@ -92,20 +92,33 @@ impl SerialTransport {
                 what: format!("serial port {path}"),
                 source: std::io::Error::other(e.to_string()),
             })?;
-        Ok(Self::from_port(port, path.to_owned()))
+        Self::from_port(port, path.to_owned())
     }
 
-    /// An already open port (for example one end of `TTYPort::pair()`).
-    #[must_use]
-    pub fn from_port(port: serialport::TTYPort, path: String) -> Self {
-        Self { port, path }
+    /// An already open port (for example one end of `TTYPort::pair()`),
+    /// switched to non-blocking reads and writes: a control tick never waits
+    /// on the line.
+    ///
+    /// # Errors
+    /// [`LinkError::Open`] if the port refuses the timeout.
+    pub fn from_port(mut port: serialport::TTYPort, path: String) -> Result<Self, LinkError> {
+        serialport::SerialPort::set_timeout(&mut port, Duration::ZERO).map_err(|e| LinkError::Open {
+            what: format!("serial port {path}"),
+            source: std::io::Error::other(e.to_string()),
+        })?;
+        Ok(Self { port, path })
     }
 }
 
 impl Transport for SerialTransport {
     fn send(&mut self, bytes: &[u8]) -> Result<(), LinkError> {
-        self.port.write_all(bytes)?;
-        Ok(())
+        match self.port.write_all(bytes) {
+            Ok(()) => Ok(()),
+            // The line's buffer is full (nobody reading): the frame is lost,
+            // as on a wire; the link watchdog tells the rest.
+            Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => Ok(()),
+            Err(e) => Err(e.into()),
+        }
     }
     fn recv(&mut self, _now_us: u64, buf: &mut Vec<u8>) -> Result<(), LinkError> {
         read_available(&mut self.port, buf)

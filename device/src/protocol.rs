@@ -226,7 +226,7 @@ fn body<T: Serialize>(v: &T) -> Vec<u8> {
 
 fn exact<'a, T: Deserialize<'a>>(kind: u8, bytes: &'a [u8]) -> Result<T, FrameError> {
     match postcard::take_from_bytes::<T>(bytes) {
-        Ok((v, rest)) if rest.is_empty() => Ok(v),
+        Ok((v, [])) => Ok(v),
         _ => Err(FrameError::Body(kind)),
     }
 }

@@ -307,12 +307,12 @@ impl SimUnit {
 
     fn handle(&mut self, seq: u16, cmd: Command) {
         // A Hello starts a session: any sequence number is taken.
-        if cmd != Command::Hello {
-            if let Some(last) = self.last_seq {
-                let ahead = seq.wrapping_sub(last);
-                if ahead == 0 || ahead > 32767 {
-                    return; // duplicate or stale
-                }
+        if cmd != Command::Hello
+            && let Some(last) = self.last_seq
+        {
+            let ahead = seq.wrapping_sub(last);
+            if ahead == 0 || ahead > 32767 {
+                return; // duplicate or stale
             }
         }
         self.last_seq = Some(seq);

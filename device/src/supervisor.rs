@@ -263,10 +263,10 @@ impl<T: Transport> Device<T> {
                 let counts: [i64; 6] = std::array::from_fn(|i| i64::from(t.motors[i].magnetic_counts));
                 let measured = self.robot.joints_from_magnetic_counts(&counts);
                 self.measured = Some(measured);
-                if let Some(rs) = self.reset_seq {
-                    if t.last_seq.wrapping_sub(rs) < 32768 {
-                        self.reset_seq = None;
-                    }
+                if let Some(rs) = self.reset_seq
+                    && t.last_seq.wrapping_sub(rs) < 32768
+                {
+                    self.reset_seq = None;
                 }
                 let stale = self.reset_seq.is_some() || self.pending.contains(&Command::ResetEStop);
                 if t.fault_bits != 0 && !stale && !(t.fault_bits == fault::ESTOP && self.estop) {
@@ -312,18 +312,16 @@ impl<T: Transport> Device<T> {
         }
         self.limited = [false; 6];
         let moving = self.want_enabled && self.faults.is_empty() && !self.estop && *self.link.state() == LinkState::Connected;
-        if moving {
-            if let Some(measured) = self.measured {
-                let start = *self.commanded.get_or_insert_with(|| self.robot.in_force(&measured).to_vector());
-                let goal = target.map_or(start, |t| self.clamp_to_ranges(t));
-                let next = self.rate_limit(&start, &goal, dt);
-                let next = self.robot.in_force(&Joints::from_vector(&next)).to_vector();
-                self.commanded = Some(next);
-                let cmd = self.motor_targets(&Joints::from_vector(&next));
-                self.link.send(&cmd)?;
-                self.last_send_us = now_us;
-                return Ok(());
-            }
+        if moving && let Some(measured) = self.measured {
+            let start = *self.commanded.get_or_insert_with(|| self.robot.in_force(&measured).to_vector());
+            let goal = target.map_or(start, |t| self.clamp_to_ranges(t));
+            let next = self.rate_limit(&start, &goal, dt);
+            let next = self.robot.in_force(&Joints::from_vector(&next)).to_vector();
+            self.commanded = Some(next);
+            let cmd = self.motor_targets(&Joints::from_vector(&next));
+            self.link.send(&cmd)?;
+            self.last_send_us = now_us;
+            return Ok(());
         }
         if now_us.saturating_sub(self.last_send_us) >= self.cfg.heartbeat_us && *self.link.state() == LinkState::Connected {
             self.link.send(&Command::Heartbeat)?;

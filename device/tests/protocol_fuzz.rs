@@ -19,7 +19,7 @@ impl Rng {
 }
 
 fn sample_messages(rng: &mut Rng) -> Vec<Result<Command, Report>> {
-    let mut t = |rng: &mut Rng| MotorTarget {
+    let t = |rng: &mut Rng| MotorTarget {
         position_counts: rng.next() as i32,
         max_velocity_cps: rng.next() as u32,
     };

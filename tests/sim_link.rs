@@ -1,0 +1,128 @@
+//! The console's link and supervisor against `dissector-console sim`, a
+//! separate process, through real transports: a pseudo-terminal (serial)
+//! and UDP on loopback. Real time here; the timing-exact checks (100 ms
+//! watchdogs) run on a simulated clock in device/tests/supervisor.rs.
+
+use dissector_core::{Joints, Robot};
+use dissector_device::link::{Link, LinkState, LinkTiming, SerialTransport, Transport, UdpTransport};
+use dissector_device::supervisor::{Device, Fault, SupervisorConfig};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+struct Sim(Child);
+impl Drop for Sim {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn spawn_sim(args: &[&str]) -> Sim {
+    Sim(Command::new(env!("CARGO_BIN_EXE_dissector-console"))
+        .arg("sim")
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("the console binary starts"))
+}
+
+/// Ticks the device at about 1 kHz until `done` or `limit`.
+fn run<T: Transport>(
+    dev: &mut Device<T>,
+    start: Instant,
+    target: Option<&Joints>,
+    limit: Duration,
+    mut done: impl FnMut(&dissector_device::supervisor::DeviceSnapshot) -> bool,
+) -> bool {
+    let end = Instant::now() + limit;
+    while Instant::now() < end {
+        let s = dev.tick(start.elapsed().as_micros() as u64, target);
+        if done(&s) {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    false
+}
+
+fn drive_and_lose<T: Transport>(mut dev: Device<T>, mut sim: Sim) {
+    let start = Instant::now();
+    assert!(
+        run(&mut dev, start, None, Duration::from_secs(10), |s| s.link == LinkState::Connected
+            && s.measured.is_some()),
+        "no handshake: {:?}, {} bad frames",
+        dev.snapshot(),
+        dev.link().bad_frames
+    );
+    assert_eq!(dev.snapshot().unit.unwrap().serial, "SIM-0042");
+    assert!(dev.enable(), "{:?}", dev.snapshot().faults);
+    let target = Joints {
+        q_p_mm: 2.0,
+        d_p_mm: 1.0,
+        phi_p_rad: 0.3,
+        q_d_mm: 1.5,
+        d_d_mm: 0.8,
+        phi_d_rad: -0.4,
+    };
+    let reached = run(&mut dev, start, Some(&target), Duration::from_secs(20), |s| {
+        assert!(s.faults.is_empty(), "{:?}", s.faults);
+        s.measured.is_some_and(|m| (m.to_vector() - target.to_vector()).amax() < 5e-3)
+    });
+    assert!(reached, "measured {:?}", dev.snapshot().measured);
+    // the unit goes away: the console says so and stops commanding
+    let _ = sim.0.kill();
+    let _ = sim.0.wait();
+    let lost = run(&mut dev, start, Some(&target), Duration::from_secs(5), |s| {
+        s.faults.contains(&Fault::LinkLost)
+    });
+    assert!(lost, "{:?}", dev.snapshot());
+    assert!(!dev.snapshot().enabled);
+    drop(sim);
+}
+
+#[test]
+fn over_a_pseudo_terminal() {
+    let (master, slave) = serialport::TTYPort::pair().expect("a pseudo-terminal pair");
+    let path = serialport::SerialPort::name(&slave).expect("slave has a path");
+    let sim = spawn_sim(&["--serial", &path, "--unit-serial", "SIM-0042"]);
+    let transport = SerialTransport::from_port(master, path.clone()).unwrap();
+    let dev = Device::new(
+        Link::new(transport, LinkTiming::default()),
+        Robot::default(),
+        SupervisorConfig::default(),
+    );
+    drive_and_lose(dev, sim);
+    drop(slave);
+}
+
+#[test]
+fn over_udp_loopback() {
+    // a free port for the unit: bind, read it back, release
+    let port = std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let unit_addr = format!("127.0.0.1:{port}");
+    let sim = spawn_sim(&["--udp", &unit_addr, "--unit-serial", "SIM-0042"]);
+    let transport = UdpTransport::open("127.0.0.1:0".parse().unwrap(), unit_addr.parse().unwrap()).unwrap();
+    let dev = Device::new(
+        Link::new(transport, LinkTiming::default()),
+        Robot::default(),
+        SupervisorConfig::default(),
+    );
+    drive_and_lose(dev, sim);
+}
+
+#[test]
+fn sim_refuses_a_port_it_cannot_open() {
+    let out = Command::new(env!("CARGO_BIN_EXE_dissector-console"))
+        .args(["sim", "--serial", "/dev/does-not-exist"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/dev/does-not-exist"));
+    let out = Command::new(env!("CARGO_BIN_EXE_dissector-console"))
+        .args(["sim"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2), "one of --serial / --udp is required");
+}

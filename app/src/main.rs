@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+mod joystick_cmd;
 mod kin;
 mod sim_cmd;
 
@@ -31,6 +32,8 @@ enum Command {
     Kin(kin::KinArgs),
     /// The simulated actuation unit, serving the real protocol on a serial port or UDP.
     Sim(sim_cmd::SimArgs),
+    /// A wireless joystick emulated from the terminal or a script (JSON lines on stdin).
+    JoystickSim(joystick_cmd::JoystickArgs),
 }
 
 fn main() -> ExitCode {
@@ -38,6 +41,7 @@ fn main() -> ExitCode {
     match cli.command {
         Some(Command::Kin(args)) => kin::run(args),
         Some(Command::Sim(args)) => sim_cmd::run(args),
+        Some(Command::JoystickSim(args)) => joystick_cmd::run(args),
         None => {
             // The teleoperation screen (and with it demo mode and device
             // configs) is its own piece of work; until it lands, say so

@@ -147,6 +147,27 @@ fn documented() -> std::collections::HashMap<String, (String, String)> {
 }
 
 #[test]
+fn documented_joystick_vector_matches() {
+    use dissector_device::joystick::*;
+    let key = PairingKey::from_hex("00112233445566778899aabbccddeeff00112233445566778899aabbccddeeff").unwrap();
+    let s = JoystickState {
+        x: 0.5,
+        y: -1.0,
+        segment: SegmentSwitch::Distal,
+        buttons: button::DEADMAN | button::ADVANCE,
+    };
+    let p = encode(&key, 7, 1000, &s);
+    let doc = include_str!("../../docs/protocol.md");
+    let line = doc
+        .lines()
+        .find_map(|l| l.strip_prefix("joystick: "))
+        .expect("joystick vector in docs/protocol.md");
+    assert_eq!(line.trim(), hex(&p), "joystick packet");
+    let mut r = JoystickReceiver::new(key, 7, None);
+    assert_eq!(r.accept(0, &p).unwrap().segment, SegmentSwitch::Distal);
+}
+
+#[test]
 fn documented_vectors_match_the_encoder() {
     let doc = documented();
     let mut missing = Vec::new();

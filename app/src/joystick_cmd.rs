@@ -147,10 +147,10 @@ pub fn run(args: JoystickArgs) -> ExitCode {
         }
         if let Some(s) = &current {
             counter += 1;
-            if let Err(e) = socket.send_to(&encode(&key, args.device_id, counter, s), args.target) {
-                if e.kind() != std::io::ErrorKind::ConnectionRefused {
-                    eprintln!("dissector-console joystick-sim: send to {}: {e}", args.target);
-                }
+            if let Err(e) = socket.send_to(&encode(&key, args.device_id, counter, s), args.target)
+                && e.kind() != std::io::ErrorKind::ConnectionRefused
+            {
+                eprintln!("dissector-console joystick-sim: send to {}: {e}", args.target);
             }
         }
         std::thread::sleep(period);

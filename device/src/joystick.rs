@@ -206,10 +206,10 @@ impl JoystickReceiver {
             return Err(Rejected::Device(device));
         }
         let counter = u64::from_le_bytes(p[7..15].try_into().expect("8 bytes"));
-        if let Some(last) = self.last_counter {
-            if counter <= last {
-                return Err(Rejected::Replay { counter, last });
-            }
+        if let Some(last) = self.last_counter
+            && counter <= last
+        {
+            return Err(Rejected::Replay { counter, last });
         }
         let x = f64::from(i16::from_le_bytes([p[15], p[16]])) / 32767.0;
         let y = f64::from(i16::from_le_bytes([p[17], p[18]])) / 32767.0;

@@ -451,15 +451,18 @@ impl<T: Transport> Link<T> {
     pub fn describe(&self) -> String {
         self.transport.describe()
     }
+    /// The transport, for fault injection in tests and for diagnostics.
     pub fn transport_mut(&mut self) -> &mut T {
         &mut self.transport
     }
 
     /// Sends a command with the next sequence number; returns that number.
+    /// Crate-private: outside this crate, commands reach the unit only
+    /// through [`crate::supervisor::Device`].
     ///
     /// # Errors
     /// [`LinkError`] from the transport.
-    pub fn send(&mut self, cmd: &Command) -> Result<u16, LinkError> {
+    pub(crate) fn send(&mut self, cmd: &Command) -> Result<u16, LinkError> {
         self.tx_seq = self.tx_seq.wrapping_add(1);
         self.transport.send(&protocol::encode_command(self.tx_seq, cmd))?;
         Ok(self.tx_seq)

@@ -5,11 +5,15 @@
 # nothing that is already there.
 set -euo pipefail
 
-# Debian packages the workspace needs today. The list grows with the crates
-# that link system libraries (see shared/docs/toolchain.md for the full set:
-# libudev-dev for serial and gamepads, libclang-dev for the camera, xvfb and
-# mesa for the GUI tests).
-PACKAGES=(pkg-config)
+# Debian packages the workspace needs (shared/docs/toolchain.md):
+# - build: pkg-config and libudev-dev (gilrs links libudev);
+# - run and test the GUI without a GPU: the Vulkan software rasteriser
+#   (lavapipe) and Mesa's EGL/GL, the X11 client libraries eframe loads;
+# - look at it: xvfb, xauth, imagemagick (screenshots), xdotool.
+PACKAGES=(pkg-config libudev-dev
+  mesa-vulkan-drivers libvulkan1 libegl1 libegl-mesa0 libgl1-mesa-dri
+  libxkbcommon-x11-0 libx11-xcb1 libxcursor1 libxi6 libxrandr2 libfontconfig1
+  xvfb xauth imagemagick xdotool)
 
 missing=()
 for p in "${PACKAGES[@]}"; do

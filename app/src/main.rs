@@ -5,9 +5,8 @@ use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-mod joystick_cmd;
-mod kin;
-mod sim_cmd;
+use dissector_console::{demo, gui, joystick_cmd, kin, sim_cmd};
+
 
 #[derive(Debug, Parser)]
 #[command(
@@ -30,6 +29,8 @@ struct Cli {
 enum Command {
     /// The kinematics core, headless: JSON lines in, JSON lines out.
     Kin(kin::KinArgs),
+    /// Demo mode (the simulated unit); `--headless` runs the control stack without a window.
+    Demo(demo::DemoArgs),
     /// The simulated actuation unit, serving the real protocol on a serial port or UDP.
     Sim(sim_cmd::SimArgs),
     /// A wireless joystick emulated from the terminal or a script (JSON lines on stdin).
@@ -40,26 +41,13 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Some(Command::Kin(args)) => kin::run(args),
+        Some(Command::Demo(args)) => demo::run(args),
         Some(Command::Sim(args)) => sim_cmd::run(args),
         Some(Command::JoystickSim(args)) => joystick_cmd::run(args),
+        // No hardware configuration yet: the console runs in demo mode.
         None => {
-            // The teleoperation screen (and with it demo mode and device
-            // configs) is its own piece of work; until it lands, say so
-            // plainly rather than pretend.
-            let _ = (cli.demo, cli.config);
-            println!(
-                "dissector-console {}\n\n\
-                 The teleoperation screen is not built yet. What runs today is the\n\
-                 kinematics core, headless (JSON lines in, JSON lines out):\n\n  \
-                 dissector-console kin fk         forward kinematics\n  \
-                 dissector-console kin ik         inverse kinematics, warm-started line after line\n  \
-                 dissector-console kin workspace  task-space volume and its convergence\n  \
-                 dissector-console kin path spiral|circle   path-following report\n\n\
-                 Example:\n  \
-                 echo '{{\"p\":[10,0,45]}}' | dissector-console kin ik",
-                env!("CARGO_PKG_VERSION")
-            );
-            ExitCode::SUCCESS
+            let _ = cli.config;
+            gui::run(gui::Options { demo: true })
         }
     }
 }

@@ -1,0 +1,698 @@
+//! The control loop: inputs → intent (segment or tip mode) → joint target →
+//! the device's supervisor → motors; telemetry → measured shape → snapshot.
+//!
+//! [`Controller::tick`] is one pass, a pure function of its inputs and the
+//! time it is given, so tests and the headless demo drive it exactly.
+//! [`spawn`] runs it on its own named thread at a fixed rate, independent of
+//! the frame rate; the UI only reads snapshots and sends [`Intent`]s on a
+//! bounded channel.
+
+use dissector_core::ik::IkOptions;
+use dissector_core::paths;
+use dissector_core::{IkSolver, IkStatus, IkTarget, Joints, Robot};
+use dissector_device::supervisor::{Device, DeviceSnapshot};
+use nalgebra::{Point3, Vector3};
+use std::collections::VecDeque;
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// The stick bends the selected segment (paper Fig. design g).
+    Segment,
+    /// The stick moves the tip in the camera image; IK every tick.
+    Tip,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SegmentSel {
+    Proximal,
+    Distal,
+}
+
+impl SegmentSel {
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            SegmentSel::Proximal => "proximal",
+            SegmentSel::Distal => "distal",
+        }
+    }
+}
+
+/// Where the current input comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InputSource {
+    None,
+    Keyboard,
+    Gamepad,
+    Joystick,
+    Tour,
+}
+
+/// One sample of an input device, stamped with the time it was taken.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InputSample {
+    pub t_us: u64,
+    pub source: InputSource,
+    /// Stick, each in [-1, 1]; y up.
+    pub x: f64,
+    pub y: f64,
+    /// Triggers or keys, each in [0, 1].
+    pub advance: f64,
+    pub retract: f64,
+    pub deadman: bool,
+    pub clutch: bool,
+}
+
+impl InputSample {
+    #[must_use]
+    pub fn idle(t_us: u64, source: InputSource) -> Self {
+        Self { t_us, source, x: 0.0, y: 0.0, advance: 0.0, retract: 0.0, deadman: false, clutch: false }
+    }
+}
+
+/// What the operator asks of the controller.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Intent {
+    SetMode(Mode),
+    SelectSegment(SegmentSel),
+    ToggleSegment,
+    /// Live motion scale, 0.1 … 2.
+    Scale(f64),
+    EStop,
+    Reset,
+    Enable,
+    Disable,
+    /// The keyboard's state (the UI sends it every frame).
+    Keys(InputSample),
+    /// The scripted demo tour on or off.
+    Tour(bool),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Severity {
+    Info,
+    Warning,
+    Error,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct LogLine {
+    pub t_us: u64,
+    pub severity: Severity,
+    pub text: String,
+}
+
+/// Loop timing and latency figures.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LoopStats {
+    pub ticks: u64,
+    pub rate_hz: f64,
+    pub period_us: f64,
+    pub jitter_p50_us: f64,
+    pub jitter_p99_us: f64,
+    pub jitter_max_us: f64,
+    /// Iterations whose work took longer than the period.
+    pub overruns: u64,
+    /// Ticks that started more than half a period late (the OS woke the
+    /// thread late).
+    pub late_ticks: u64,
+    pub latency_p50_us: f64,
+    pub latency_p99_us: f64,
+    pub latency_max_us: f64,
+    /// Work time of one iteration (inputs, IK, supervisor, link).
+    pub work_p99_us: f64,
+    pub work_max_us: f64,
+}
+
+/// Everything the screen shows, as one value.
+#[derive(Debug, Clone)]
+pub struct Snapshot {
+    pub t_us: u64,
+    pub mode: Mode,
+    pub segment: SegmentSel,
+    pub deadman: bool,
+    pub clutch: bool,
+    pub scale: f64,
+    pub source: InputSource,
+    pub tour: bool,
+    pub device: DeviceSnapshot,
+    pub ik_status: Option<IkStatus>,
+    pub out_of_reach: bool,
+    pub singular: bool,
+    /// The tip target in tip mode.
+    pub target_in_base: Option<Point3<f64>>,
+    pub log: Vec<LogLine>,
+    pub stats: LoopStats,
+    /// History for the plots: (t_s, commanded, measured).
+    pub history: Vec<(f64, Joints, Option<Joints>)>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlConfig {
+    pub rate_hz: f64,
+    /// Tip speed at full stick, mm/s.
+    pub tip_speed_mm_s: f64,
+    /// Translation speed at full trigger, mm/s.
+    pub insert_speed_mm_s: f64,
+    /// An input sample older than this counts as no input.
+    pub input_timeout_us: u64,
+    /// Idle time before the demo tour starts by itself (demo mode).
+    pub tour_after_idle_us: Option<u64>,
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        Self { rate_hz: 1000.0, tip_speed_mm_s: 6.0, insert_speed_mm_s: 4.0, input_timeout_us: 100_000, tour_after_idle_us: Some(3_000_000) }
+    }
+}
+
+/// The scripted demo tour: the spiral, then the circle, then again.
+struct Tour {
+    targets: Vec<Point3<f64>>,
+    /// Seconds per target.
+    dwell_s: f64,
+    start_us: u64,
+}
+
+impl Tour {
+    fn new(start_us: u64) -> Self {
+        let mut targets: Vec<Point3<f64>> = paths::spiral().iter().map(|t| t.tip_in_base).collect();
+        targets.extend(paths::circle().iter().step_by(4).map(|t| t.tip_in_base));
+        Self { targets, dwell_s: 0.35, start_us }
+    }
+    /// The target at `t_us`, interpolated between path points.
+    fn target(&self, t_us: u64) -> Point3<f64> {
+        let s = t_us.saturating_sub(self.start_us) as f64 * 1e-6 / self.dwell_s;
+        let n = self.targets.len();
+        let k = s.floor() as usize;
+        let f = s - s.floor();
+        let a = self.targets[k % n];
+        let b = self.targets[(k + 1) % n];
+        a + (b - a) * f
+    }
+}
+
+/// The controller state and one tick of the loop.
+pub struct Controller {
+    cfg: ControlConfig,
+    device: Device,
+    robot: Robot,
+    ik: IkSolver,
+    mode: Mode,
+    segment: SegmentSel,
+    scale: f64,
+    keys: Option<InputSample>,
+    external: Option<InputSample>,
+    target: Option<Point3<f64>>,
+    joint_goal: Option<Joints>,
+    ik_status: Option<IkStatus>,
+    out_of_reach: bool,
+    tour: Option<Tour>,
+    tour_enabled: bool,
+    last_input_us: u64,
+    log: VecDeque<LogLine>,
+    history: VecDeque<(f64, Joints, Option<Joints>)>,
+    last_history_us: u64,
+    seen_faults: usize,
+    auto_enable: bool,
+    // stats
+    last_tick_us: Option<u64>,
+    jitter: VecDeque<f64>,
+    latency: VecDeque<f64>,
+    work: VecDeque<f64>,
+    overruns: u64,
+    late_ticks: u64,
+    ticks: u64,
+    first_tick_us: Option<u64>,
+    last_input: Option<InputSample>,
+    last_device: Option<DeviceSnapshot>,
+    stats_cache: std::cell::Cell<(u64, LoopStats)>,
+    latency_counted_us: Option<u64>,
+}
+
+const STATS_WINDOW: usize = 5000;
+
+fn percentile(v: &VecDeque<f64>, p: f64) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let mut s: Vec<f64> = v.iter().copied().collect();
+    s.sort_by(f64::total_cmp);
+    s[((s.len() - 1) as f64 * p).round() as usize]
+}
+
+impl Controller {
+    /// `auto_enable`: enable the drives as soon as the unit is connected (demo
+    /// mode, the simulated unit).
+    #[must_use]
+    pub fn new(device: Device, cfg: ControlConfig, auto_enable: bool) -> Self {
+        let robot = device.robot().clone();
+        let rate = cfg.rate_hz.max(1.0);
+        // A tick may move each joint by no more than the supervisor would let
+        // it: the IK never plans a jump it cannot make.
+        let sup = dissector_device::supervisor::SupervisorConfig::default();
+        let step: [f64; 6] = std::array::from_fn(|i| sup.max_velocity[i] / rate * 4.0);
+        let ik = IkSolver::with_options(&robot, IkOptions { max_step: Some(step), ..IkOptions::from(robot.ik) });
+        let mut c = Self {
+            cfg,
+            device,
+            robot,
+            ik,
+            mode: Mode::Segment,
+            segment: SegmentSel::Distal,
+            scale: 1.0,
+            keys: None,
+            external: None,
+            target: None,
+            joint_goal: None,
+            ik_status: None,
+            out_of_reach: false,
+            tour: None,
+            tour_enabled: cfg.tour_after_idle_us.is_some(),
+            last_input_us: 0,
+            log: VecDeque::new(),
+            history: VecDeque::new(),
+            last_history_us: 0,
+            seen_faults: 0,
+            auto_enable,
+            last_tick_us: None,
+            jitter: VecDeque::new(),
+            latency: VecDeque::new(),
+            work: VecDeque::new(),
+            overruns: 0,
+            late_ticks: 0,
+            ticks: 0,
+            first_tick_us: None,
+            last_input: None,
+            last_device: None,
+            stats_cache: std::cell::Cell::new((0, LoopStats::default())),
+            latency_counted_us: None,
+        };
+        c.say(0, Severity::Info, format!("Console started on {}.", c.device.link().describe()));
+        c
+    }
+
+    fn say(&mut self, t_us: u64, severity: Severity, text: String) {
+        if self.log.len() >= 200 {
+            self.log.pop_front();
+        }
+        self.log.push_back(LogLine { t_us, severity, text });
+    }
+
+    /// The input sample the last tick acted on, the first time it did: the
+    /// caller, which holds the clock, records the latency from the sample to
+    /// the command handed to the device.
+    pub fn take_new_input(&mut self) -> Option<InputSample> {
+        let s = self.last_input?;
+        if self.latency_counted_us == Some(s.t_us) {
+            return None;
+        }
+        self.latency_counted_us = Some(s.t_us);
+        Some(s)
+    }
+
+    /// Work time of one loop iteration.
+    pub fn record_work(&mut self, us: f64) {
+        if us > 1e6 / self.cfg.rate_hz {
+            self.overruns += 1;
+        }
+        push(&mut self.work, us);
+    }
+
+    /// Input-to-command latency of one sample.
+    pub fn record_latency(&mut self, us: f64) {
+        push(&mut self.latency, us);
+    }
+
+    /// An input sample from a device polled outside (gamepad, joystick).
+    pub fn set_external_input(&mut self, s: Option<InputSample>) {
+        self.external = s;
+    }
+
+    pub fn handle(&mut self, now_us: u64, intent: Intent) {
+        match intent {
+            Intent::SetMode(m) => {
+                if m != self.mode {
+                    self.mode = m;
+                    self.target = None;
+                    self.joint_goal = None;
+                    self.say(now_us, Severity::Info, format!("{} mode.", if m == Mode::Tip { "Tip" } else { "Segment" }));
+                }
+            }
+            Intent::SelectSegment(s) => {
+                self.segment = s;
+                self.joint_goal = None;
+            }
+            Intent::ToggleSegment => {
+                self.segment = if self.segment == SegmentSel::Proximal { SegmentSel::Distal } else { SegmentSel::Proximal };
+                self.joint_goal = None;
+            }
+            Intent::Scale(s) => self.scale = s.clamp(0.1, 2.0),
+            Intent::EStop => {
+                self.device.estop();
+                self.tour = None;
+                self.say(now_us, Severity::Error, "E-stop pressed: drives off until reset.".into());
+            }
+            Intent::Reset => {
+                self.device.reset();
+                self.seen_faults = 0;
+                self.say(now_us, Severity::Info, "Reset: faults cleared, drives off.".into());
+            }
+            Intent::Enable => {
+                if !self.device.enable() {
+                    self.say(now_us, Severity::Warning, "Drives not enabled: clear the faults first (Reset).".into());
+                }
+            }
+            Intent::Disable => self.device.disable(),
+            Intent::Keys(s) => self.keys = Some(s),
+            Intent::Tour(on) => {
+                self.tour_enabled = on;
+                if !on {
+                    self.tour = None;
+                }
+            }
+        }
+    }
+
+    /// The input in force: the freshest of keyboard and external devices.
+    fn input(&self, now_us: u64) -> Option<InputSample> {
+        [self.keys, self.external]
+            .into_iter()
+            .flatten()
+            .filter(|s| now_us.saturating_sub(s.t_us) <= self.cfg.input_timeout_us)
+            .filter(|s| s.deadman)
+            .max_by_key(|s| s.t_us)
+    }
+
+    /// One tick at `now_us`.
+    pub fn tick(&mut self, now_us: u64) {
+        // timing
+        let period_us = 1e6 / self.cfg.rate_hz;
+        if let Some(last) = self.last_tick_us {
+            let dt = now_us.saturating_sub(last) as f64;
+            push(&mut self.jitter, (dt - period_us).abs());
+            if dt > 1.5 * period_us {
+                self.late_ticks += 1;
+            }
+        }
+        self.first_tick_us.get_or_insert(now_us);
+        let dt_s = self.last_tick_us.map_or(0.0, |t| now_us.saturating_sub(t) as f64 * 1e-6);
+        self.last_tick_us = Some(now_us);
+        self.ticks += 1;
+
+        let input = self.input(now_us);
+        if input.is_some() {
+            self.last_input_us = now_us;
+            self.tour = None;
+        } else if self.tour_enabled && self.tour.is_none() {
+            if let Some(idle) = self.cfg.tour_after_idle_us {
+                if now_us.saturating_sub(self.last_input_us) >= idle && self.device.snapshot().enabled {
+                    self.tour = Some(Tour::new(now_us));
+                    self.mode = Mode::Tip;
+                    self.target = None;
+                    self.say(now_us, Severity::Info, "Demo tour: following the spiral and the circle (any input takes over).".into());
+                }
+            }
+        }
+
+        let snap = self.device.snapshot();
+        let base = snap.commanded.or(snap.measured);
+        let goal = match (base, input, &self.tour) {
+            (Some(base), Some(inp), _) => Some(self.map_input(&inp, &base, dt_s)),
+            (Some(base), None, Some(tour)) => {
+                let p = tour.target(now_us);
+                Some(self.solve_tip(p, &base))
+            }
+            _ => None,
+        };
+        let d = self.device.tick(now_us, goal.as_ref());
+        // auto-enable (demo), and every new fault said once
+        if self.auto_enable && !d.enabled && d.faults.is_empty() && d.measured.is_some() && !d.estop && self.device.enable() {
+            self.say(now_us, Severity::Info, "Drives enabled.".into());
+        }
+        if d.faults.len() > self.seen_faults {
+            for f in d.faults[self.seen_faults..].to_vec() {
+                self.say(now_us, Severity::Error, f.to_string());
+            }
+        }
+        self.seen_faults = d.faults.len();
+
+        if now_us.saturating_sub(self.last_history_us) >= 10_000 {
+            self.last_history_us = now_us;
+            if let Some(c) = d.commanded.or(d.measured) {
+                if self.history.len() >= 1000 {
+                    self.history.pop_front();
+                }
+                self.history.push_back((now_us as f64 * 1e-6, c, d.measured));
+            }
+        }
+        self.last_input = input;
+        self.last_device = Some(d);
+    }
+
+    /// What the screen shows (built on demand, not every tick).
+    #[must_use]
+    pub fn snapshot(&self, now_us: u64) -> Snapshot {
+        let d = self.last_device.clone().unwrap_or_else(|| self.device.snapshot());
+        let input = self.last_input;
+        let singular = d.commanded.is_some_and(|c| self.robot.jacobian(&c).singular);
+        Snapshot {
+            t_us: now_us,
+            mode: self.mode,
+            segment: self.segment,
+            deadman: input.is_some(),
+            clutch: input.is_some_and(|i| i.clutch),
+            scale: self.scale,
+            source: input.map_or(if self.tour.is_some() { InputSource::Tour } else { InputSource::None }, |i| i.source),
+            tour: self.tour.is_some(),
+            device: d,
+            ik_status: if self.mode == Mode::Tip { self.ik_status } else { None },
+            out_of_reach: self.out_of_reach,
+            singular,
+            target_in_base: if self.mode == Mode::Tip { self.target } else { None },
+            log: self.log.iter().cloned().collect(),
+            stats: self.stats(now_us),
+            history: self.history.iter().cloned().collect(),
+        }
+    }
+
+    /// Loop figures; the percentiles are recomputed at most every 200 ms
+    /// (sorting the window each snapshot would load the control thread).
+    #[must_use]
+    pub fn stats(&self, now_us: u64) -> LoopStats {
+        let (at, cached) = self.stats_cache.get();
+        if self.ticks > 0 && now_us.saturating_sub(at) < 200_000 && cached.ticks > 0 {
+            return cached;
+        }
+        let fresh = self.compute_stats(now_us);
+        self.stats_cache.set((now_us, fresh));
+        fresh
+    }
+
+    /// Loop figures over the whole window, now.
+    #[must_use]
+    pub fn compute_stats(&self, now_us: u64) -> LoopStats {
+        let span = self.first_tick_us.map_or(0.0, |t| now_us.saturating_sub(t) as f64 * 1e-6);
+        LoopStats {
+            ticks: self.ticks,
+            rate_hz: if span > 0.0 { (self.ticks - 1) as f64 / span } else { 0.0 },
+            period_us: 1e6 / self.cfg.rate_hz,
+            jitter_p50_us: percentile(&self.jitter, 0.5),
+            jitter_p99_us: percentile(&self.jitter, 0.99),
+            jitter_max_us: self.jitter.iter().copied().fold(0.0, f64::max),
+            overruns: self.overruns,
+            late_ticks: self.late_ticks,
+            latency_p50_us: percentile(&self.latency, 0.5),
+            latency_p99_us: percentile(&self.latency, 0.99),
+            latency_max_us: self.latency.iter().copied().fold(0.0, f64::max),
+            work_p99_us: percentile(&self.work, 0.99),
+            work_max_us: self.work.iter().copied().fold(0.0, f64::max),
+        }
+    }
+
+    /// The joint goal for one input sample.
+    fn map_input(&mut self, inp: &InputSample, base: &Joints, dt_s: f64) -> Joints {
+        match self.mode {
+            Mode::Segment => {
+                // stick angle -> bending plane, deflection -> bending angle
+                let defl = inp.x.hypot(inp.y).min(1.0);
+                let mut j = self.joint_goal.unwrap_or(*base);
+                let insert = (inp.advance - inp.retract) * self.cfg.insert_speed_mm_s * self.scale * dt_s;
+                if !inp.clutch {
+                    let (seg, range) = match self.segment {
+                        SegmentSel::Proximal => (&self.robot.proximal, self.robot.joints.d_p_mm),
+                        SegmentSel::Distal => (&self.robot.distal, self.robot.joints.d_d_mm),
+                    };
+                    let pull = range.clamp(seg.pull_from_theta(defl * seg.theta_max_rad));
+                    let phi = if defl > 0.05 { inp.y.atan2(inp.x) } else { f64::NAN };
+                    match self.segment {
+                        SegmentSel::Proximal => {
+                            j.d_p_mm = pull;
+                            if phi.is_finite() {
+                                j.phi_p_rad = phi;
+                            }
+                            j.q_p_mm = self.robot.joints.q_p_mm.clamp(j.q_p_mm + insert);
+                        }
+                        SegmentSel::Distal => {
+                            j.d_d_mm = pull;
+                            if phi.is_finite() {
+                                j.phi_d_rad = phi;
+                            }
+                            j.q_d_mm = self.robot.joints.q_d_mm.clamp(j.q_d_mm + insert);
+                        }
+                    }
+                }
+                self.joint_goal = Some(j);
+                j
+            }
+            Mode::Tip => {
+                let f = self.robot.forward(base);
+                let tip = f.tip_in_base();
+                let mut target = self.target.unwrap_or(tip);
+                if !inp.clutch {
+                    // camera image: up = tip x (the handle mark), right = tip y
+                    let r = f.base_from_tip.rotation;
+                    let up = r * Vector3::x();
+                    let right = r * Vector3::y();
+                    let fwd = r * Vector3::z();
+                    let v = (right * inp.x + up * inp.y) * self.cfg.tip_speed_mm_s + fwd * ((inp.advance - inp.retract) * self.cfg.insert_speed_mm_s);
+                    target += v * self.scale * dt_s;
+                }
+                self.solve_tip(target, base)
+            }
+        }
+    }
+
+    /// IK towards `target`, warm from `base`; the target is clamped to what
+    /// is reachable.
+    fn solve_tip(&mut self, target: Point3<f64>, base: &Joints) -> Joints {
+        let s = self.ik.solve(&IkTarget { tip_in_base: target, z_in_base: None }, Some(base));
+        self.ik_status = Some(s.status);
+        self.out_of_reach = s.status == IkStatus::Unreachable && !s.step_limited;
+        self.target = Some(if self.out_of_reach { self.robot.forward(&s.joints).tip_in_base() } else { target });
+        s.joints
+    }
+}
+
+fn push(v: &mut VecDeque<f64>, x: f64) {
+    if v.len() >= STATS_WINDOW {
+        v.pop_front();
+    }
+    v.push_back(x);
+}
+
+/// The shared latest snapshot: the control thread swaps it, readers clone it.
+pub type SharedSnapshot = Arc<Mutex<Option<Arc<Snapshot>>>>;
+
+/// Handle of the running control thread.
+pub struct ControlHandle {
+    pub intents: SyncSender<(u64, Intent)>,
+    pub snapshot: SharedSnapshot,
+    pub start: Instant,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl ControlHandle {
+    #[must_use]
+    pub fn now_us(&self) -> u64 {
+        self.start.elapsed().as_micros() as u64
+    }
+    /// Sends an intent; never blocks (a full queue drops it and says so).
+    pub fn send(&self, intent: Intent) -> bool {
+        match self.intents.try_send((self.now_us(), intent)) {
+            Ok(()) => true,
+            Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => false,
+        }
+    }
+    #[must_use]
+    pub fn latest(&self) -> Option<Arc<Snapshot>> {
+        self.snapshot.lock().ok().and_then(|s| s.clone())
+    }
+}
+
+impl Drop for ControlHandle {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Something polled each tick for input (gamepad, wireless joystick).
+pub trait InputPoller: Send {
+    fn poll(&mut self, now_us: u64, log: &mut dyn FnMut(Severity, String)) -> Option<InputSample>;
+}
+
+fn raise_priority() -> Result<(), String> {
+    use thread_priority::{RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy, set_thread_priority_and_policy, thread_native_id};
+    let prio = ThreadPriority::Crossplatform(50u8.try_into().map_err(|e| format!("{e:?}"))?);
+    set_thread_priority_and_policy(thread_native_id(), prio, ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo)).map_err(|e| format!("{e:?}"))
+}
+
+/// Runs `controller` on a named thread at its rate; `start` is the clock's
+/// origin (shared with the UI, which stamps its key samples with it).
+pub fn spawn(mut controller: Controller, mut pollers: Vec<Box<dyn InputPoller>>, start: Instant) -> ControlHandle {
+    let (tx, rx): (SyncSender<(u64, Intent)>, Receiver<(u64, Intent)>) = std::sync::mpsc::sync_channel(64);
+    let shared: SharedSnapshot = Arc::new(Mutex::new(None));
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let (shared2, stop2) = (shared.clone(), stop.clone());
+    let period = Duration::from_secs_f64(1.0 / controller.cfg.rate_hz.max(1.0));
+    let thread = std::thread::Builder::new()
+        .name("control".into())
+        .spawn(move || {
+            // Real-time scheduling where the system allows it: on a loaded
+            // machine a normal thread is woken late by milliseconds.
+            if let Err(e) = raise_priority() {
+                controller.say(0, Severity::Warning, format!("Control thread runs without real-time priority ({e}); expect jitter."));
+            }
+            let mut next = Instant::now();
+            let mut last_publish_us = 0u64;
+            while !stop2.load(std::sync::atomic::Ordering::Relaxed) {
+                let began = Instant::now();
+                let now_us = start.elapsed().as_micros() as u64;
+                while let Ok((_, intent)) = rx.try_recv() {
+                    controller.handle(now_us, intent);
+                }
+                let mut sample = None;
+                for p in &mut pollers {
+                    let mut lines = Vec::new();
+                    if let Some(s) = p.poll(now_us, &mut |sev, text| lines.push((sev, text))) {
+                        sample = Some(s);
+                    }
+                    for (sev, text) in lines {
+                        controller.say(now_us, sev, text);
+                    }
+                }
+                controller.set_external_input(sample);
+                controller.tick(now_us);
+                if let Some(inp) = controller.take_new_input() {
+                    let handed_us = start.elapsed().as_micros() as u64;
+                    controller.record_latency(handed_us.saturating_sub(inp.t_us) as f64);
+                }
+                // the screen needs a few hundred snapshots a second, not a thousand
+                if now_us.saturating_sub(last_publish_us) >= 4_000 {
+                    last_publish_us = now_us;
+                    let snap = Arc::new(controller.snapshot(now_us));
+                    if let Ok(mut slot) = shared2.lock() {
+                        *slot = Some(snap);
+                    }
+                }
+                controller.record_work(began.elapsed().as_secs_f64() * 1e6);
+                next += period;
+                let now = Instant::now();
+                if next > now {
+                    std::thread::sleep(next - now);
+                }
+                if Instant::now() > next + period {
+                    next = Instant::now(); // overrun: do not try to catch up in a burst
+                }
+            }
+        })
+        .expect("spawn the control thread");
+    ControlHandle { intents: tx, snapshot: shared, start, stop, thread: Some(thread) }
+}

@@ -1,0 +1,99 @@
+//! Demo mode: the in-process simulated unit, and the headless run
+//! `dissector-console demo --headless --seconds N`.
+
+use crate::control::{self, ControlConfig, Controller, InputPoller, InputSample, InputSource, Intent, Mode, SegmentSel, Severity};
+use clap::Args;
+use dissector_core::Robot;
+use dissector_device::link::{Link, LinkTiming, SimTransport, Transport};
+use dissector_device::sim::{SimConfig, SimUnit};
+use dissector_device::supervisor::{Device, SupervisorConfig};
+use serde_json::json;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+/// The device of demo mode: a simulated unit that ships its calibration.
+#[must_use]
+pub fn demo_device(robot: Robot, seed: u64) -> Device {
+    let unit = SimUnit::calibrated(SimConfig { serial: "SIM-DEMO".into(), ..SimConfig::default() }, seed);
+    let transport: Box<dyn Transport> = Box::new(SimTransport::new(unit));
+    Device::new(Link::new(transport, LinkTiming::default()), robot, SupervisorConfig::default())
+}
+
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// Run the control stack without a window and print loop statistics.
+    #[arg(long)]
+    headless: bool,
+    /// How long, seconds.
+    #[arg(long, default_value_t = 10.0)]
+    seconds: f64,
+    /// Control rate, Hz.
+    #[arg(long, default_value_t = 1000.0)]
+    rate_hz: f64,
+}
+
+/// A scripted operator for the headless run: holds the deadman and circles
+/// the stick, first bending the distal segment, then in tip mode.
+struct ScriptedStick {
+    start: Instant,
+}
+
+impl InputPoller for ScriptedStick {
+    fn poll(&mut self, now_us: u64, _log: &mut dyn FnMut(Severity, String)) -> Option<InputSample> {
+        let t = self.start.elapsed().as_secs_f64();
+        let a = t * 0.8;
+        Some(InputSample {
+            t_us: now_us,
+            source: InputSource::Joystick,
+            x: 0.6 * a.cos(),
+            y: 0.6 * a.sin(),
+            advance: if (t % 4.0) < 2.0 { 0.3 } else { 0.0 },
+            retract: if (t % 4.0) >= 2.0 { 0.3 } else { 0.0 },
+            deadman: true,
+            clutch: false,
+        })
+    }
+}
+
+pub fn run(args: DemoArgs) -> ExitCode {
+    if !args.headless {
+        return crate::gui::run(crate::gui::Options { demo: true });
+    }
+    if !(args.seconds.is_finite() && args.seconds > 0.0) || !(args.rate_hz.is_finite() && (10.0..=5000.0).contains(&args.rate_hz)) {
+        eprintln!("dissector-console demo: --seconds must be > 0 and --rate-hz within 10 ... 5000");
+        return ExitCode::from(2);
+    }
+    let cfg = ControlConfig { rate_hz: args.rate_hz, tour_after_idle_us: None, ..ControlConfig::default() };
+    let controller = Controller::new(demo_device(Robot::default(), 1), cfg, true);
+    let start = Instant::now();
+    let handle = control::spawn(controller, vec![Box::new(ScriptedStick { start })], start);
+    handle.send(Intent::SelectSegment(SegmentSel::Distal));
+    let total = Duration::from_secs_f64(args.seconds);
+    std::thread::sleep(total / 2);
+    handle.send(Intent::SetMode(Mode::Tip));
+    std::thread::sleep(total - total / 2);
+    let snap = handle.latest();
+    drop(handle);
+    let Some(s) = snap else {
+        eprintln!("dissector-console demo: the control loop produced no snapshot");
+        return ExitCode::from(1);
+    };
+    let st = s.stats;
+    let faults: Vec<String> = s.device.faults.iter().map(ToString::to_string).collect();
+    let doc = json!({
+        "seconds": args.seconds,
+        "rate_hz_configured": args.rate_hz,
+        "rate_hz": st.rate_hz,
+        "ticks": st.ticks,
+        "jitter_us": { "p50": st.jitter_p50_us, "p99": st.jitter_p99_us, "max": st.jitter_max_us },
+        "overruns": st.overruns,
+        "late_ticks": st.late_ticks,
+        "work_us": { "p99": st.work_p99_us, "max": st.work_max_us },
+        "input_to_command_us": { "p50": st.latency_p50_us, "p99": st.latency_p99_us, "max": st.latency_max_us },
+        "drives_enabled": s.device.enabled,
+        "faults": faults,
+        "ik_status": s.ik_status.map(|x| format!("{x:?}")),
+    });
+    println!("{doc}");
+    if faults.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(1) }
+}

@@ -1,0 +1,367 @@
+//! The teleoperation screen (eframe, wgpu renderer).
+//!
+//! The UI thread only draws the latest control snapshot and sends intents;
+//! it never waits on the robot.
+
+use crate::control::{self, ControlConfig, ControlHandle, Controller, InputSample, InputSource, Intent, Mode, SegmentSel, Severity, Snapshot};
+use crate::scene::{self, OrbitCamera, Scene, SceneRenderer};
+use dissector_core::kinematics::Section;
+use dissector_core::{IkStatus, Robot};
+use dissector_device::link::LinkState;
+use egui::{Color32, RichText};
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::time::Instant;
+
+pub struct Options {
+    pub demo: bool,
+}
+
+/// The console window.
+pub struct ConsoleApp {
+    control: ControlHandle,
+    robot: Robot,
+    camera: OrbitCamera,
+    has_3d: bool,
+    show_ghost: bool,
+    frames: std::collections::VecDeque<Instant>,
+    last: Option<Arc<Snapshot>>,
+}
+
+impl ConsoleApp {
+    /// A console over `control`; `wgpu` is the renderer's state when there is one.
+    #[must_use]
+    pub fn new(control: ControlHandle, robot: Robot, wgpu: Option<&egui_wgpu::RenderState>) -> Self {
+        let has_3d = if let Some(rs) = wgpu {
+            let r = SceneRenderer::new(&rs.device, Some(rs.target_format));
+            rs.renderer.write().callback_resources.insert(r);
+            true
+        } else {
+            false
+        };
+        Self { control, robot, camera: OrbitCamera::default(), has_3d, show_ghost: true, frames: Default::default(), last: None }
+    }
+
+    fn fps(&self) -> f64 {
+        match (self.frames.front(), self.frames.back()) {
+            (Some(a), Some(b)) if self.frames.len() > 1 => (self.frames.len() - 1) as f64 / b.duration_since(*a).as_secs_f64().max(1e-6),
+            _ => 0.0,
+        }
+    }
+
+    fn keys(&self, ui: &egui::Ui) {
+        let (sample, intents) = ui.input(|i| {
+            let axis = |neg, pos| f64::from(u8::from(i.key_down(pos))) - f64::from(u8::from(i.key_down(neg)));
+            let s = InputSample {
+                t_us: self.control.now_us(),
+                source: InputSource::Keyboard,
+                x: axis(egui::Key::ArrowLeft, egui::Key::ArrowRight),
+                y: axis(egui::Key::ArrowDown, egui::Key::ArrowUp),
+                advance: f64::from(u8::from(i.key_down(egui::Key::PageUp))),
+                retract: f64::from(u8::from(i.key_down(egui::Key::PageDown))),
+                deadman: i.key_down(egui::Key::Space),
+                clutch: i.modifiers.shift,
+            };
+            let mut intents = Vec::new();
+            if i.key_pressed(egui::Key::Escape) {
+                intents.push(Intent::EStop);
+            }
+            if i.key_pressed(egui::Key::Tab) {
+                intents.push(Intent::ToggleSegment);
+            }
+            if i.key_pressed(egui::Key::M) {
+                intents.push(Intent::SetMode(if self.last.as_ref().is_some_and(|s| s.mode == Mode::Tip) { Mode::Segment } else { Mode::Tip }));
+            }
+            (s, intents)
+        });
+        for it in intents {
+            self.control.send(it);
+        }
+        self.control.send(Intent::Keys(sample));
+    }
+}
+
+fn chip(ui: &mut egui::Ui, label: &str, value: &str, color: Color32) {
+    egui::Frame::new().fill(color.gamma_multiply(0.25)).stroke(egui::Stroke::new(2.0, color)).inner_margin(egui::Margin::symmetric(10, 4)).corner_radius(4.0).show(ui, |ui| {
+        ui.vertical(|ui| {
+            ui.label(RichText::new(label).size(11.0).color(Color32::GRAY));
+            ui.label(RichText::new(value).size(22.0).strong().color(color));
+        });
+    });
+}
+
+const GREEN: Color32 = Color32::from_rgb(80, 200, 120);
+const AMBER: Color32 = Color32::from_rgb(240, 180, 60);
+const RED: Color32 = Color32::from_rgb(240, 70, 60);
+const GREY: Color32 = Color32::from_rgb(150, 150, 150);
+
+fn status_strip(ui: &mut egui::Ui, s: &Snapshot) {
+    ui.horizontal_wrapped(|ui| {
+        let (link, lc) = match &s.device.link {
+            LinkState::Connected => ("CONNECTED", GREEN),
+            LinkState::Connecting => ("CONNECTING", AMBER),
+            LinkState::Lost => ("LOST", RED),
+            LinkState::Incompatible { .. } => ("INCOMPATIBLE", RED),
+        };
+        chip(ui, "LINK", link, lc);
+        chip(ui, "DRIVES", if s.device.enabled { "ON" } else { "OFF" }, if s.device.enabled { GREEN } else { GREY });
+        chip(ui, "E-STOP", if s.device.estop { "PRESSED" } else { "clear" }, if s.device.estop { RED } else { GREY });
+        chip(ui, "MODE", if s.mode == Mode::Tip { "TIP" } else { "SEGMENT" }, Color32::WHITE);
+        chip(ui, "SEGMENT", &s.segment.name().to_uppercase(), Color32::WHITE);
+        let (dm, dc) = if s.deadman {
+            ("HELD", GREEN)
+        } else if s.tour {
+            ("TOUR", AMBER)
+        } else {
+            ("released", GREY)
+        };
+        chip(ui, "DEADMAN", dm, dc);
+        let limited = s.device.limited.iter().any(|&l| l);
+        chip(ui, "LIMITS", if limited { "AT LIMIT" } else { "ok" }, if limited { AMBER } else { GREY });
+        chip(ui, "SINGULAR", if s.singular { "YES" } else { "no" }, if s.singular { AMBER } else { GREY });
+        let (ik, ic) = match (s.mode, s.ik_status, s.out_of_reach) {
+            (Mode::Segment, _, _) => ("-", GREY),
+            (_, _, true) => ("OUT OF REACH", AMBER),
+            (_, Some(IkStatus::Converged), _) => ("on target", GREEN),
+            (_, Some(IkStatus::PositionOnly), _) => ("position only", AMBER),
+            (_, Some(IkStatus::Unreachable), _) => ("following", AMBER),
+            (_, None, _) => ("idle", GREY),
+        };
+        chip(ui, "IK", ik, ic);
+        if !s.device.faults.is_empty() {
+            chip(ui, "FAULT", &s.device.faults[0].to_string(), RED);
+        }
+    });
+}
+
+impl ConsoleApp {
+    fn scene(&self, s: &Snapshot) -> Scene {
+        let mut scene = Scene::default();
+        scene.grid(-18.0);
+        // rigid shaft behind the base
+        scene.line(nalgebra::Point3::new(0.0, 0.0, -25.0), nalgebra::Point3::origin(), [0.5, 0.5, 0.55, 1.0]);
+        let radius = |sec: Section| match sec {
+            Section::Proximal => self.robot.proximal.diameter_mm() / 2.0,
+            Section::Distal => self.robot.distal.diameter_mm() / 2.0,
+            Section::Tool => 0.4,
+        };
+        let color = |sec: Section| match sec {
+            Section::Proximal => scene::PROXIMAL_COLOR,
+            Section::Distal => scene::DISTAL_COLOR,
+            Section::Tool => scene::TOOL_COLOR,
+        };
+        if let Some(c) = s.device.commanded.or(s.device.measured) {
+            scene.tube(&self.robot.backbone(&c, 0.8), radius, color, false);
+            let f = self.robot.forward(&c);
+            scene.axes(&f.base_from_tip, 6.0);
+            scene.frustum(&f.base_from_tip, 70f64.to_radians(), 10.0);
+        }
+        if self.show_ghost {
+            if let Some(m) = s.device.measured {
+                scene.tube(&self.robot.backbone(&m, 0.8), |sec| radius(sec) * 1.12, |_| scene::GHOST_COLOR, true);
+            }
+        }
+        if let Some(t) = s.target_in_base {
+            scene.marker(t, 2.5, [1.0, 0.3, 0.9, 1.0]);
+        }
+        scene
+    }
+
+    fn view_3d(&mut self, ui: &mut egui::Ui, s: &Snapshot) {
+        let (rect, response) = ui.allocate_exact_size(ui.available_size(), egui::Sense::click_and_drag());
+        if response.dragged_by(egui::PointerButton::Primary) {
+            let d = response.drag_delta();
+            self.camera.orbit(f64::from(d.x), f64::from(d.y));
+        }
+        if response.dragged_by(egui::PointerButton::Secondary) || response.dragged_by(egui::PointerButton::Middle) {
+            let d = response.drag_delta();
+            self.camera.pan(f64::from(d.x), f64::from(d.y));
+        }
+        if response.hovered() {
+            let scroll = ui.input(|i| i.smooth_scroll_delta.y);
+            if scroll != 0.0 {
+                self.camera.zoom((-f64::from(scroll) * 0.002).exp());
+            }
+        }
+        if !self.has_3d {
+            ui.painter().rect_filled(rect, 0.0, Color32::from_rgb(18, 20, 26));
+            ui.painter().text(rect.center(), egui::Align2::CENTER_CENTER, "3D view needs the wgpu renderer", egui::FontId::proportional(16.0), GREY);
+            return;
+        }
+        let ppp = ui.ctx().pixels_per_point();
+        let size = ((rect.width() * ppp).round().max(1.0) as u32, (rect.height() * ppp).round().max(1.0) as u32);
+        let cb = SceneCallback { scene: self.scene(s), camera: self.camera, size };
+        ui.painter().add(egui_wgpu::Callback::new_paint_callback(rect, cb));
+        ui.painter().text(rect.left_bottom() + egui::vec2(8.0, -8.0), egui::Align2::LEFT_BOTTOM, "grid 5 mm · drag: orbit · right-drag: pan · wheel: zoom", egui::FontId::proportional(12.0), GREY);
+    }
+}
+
+struct SceneCallback {
+    scene: Scene,
+    camera: OrbitCamera,
+    size: (u32, u32),
+}
+
+impl egui_wgpu::CallbackTrait for SceneCallback {
+    fn prepare(&self, device: &wgpu::Device, queue: &wgpu::Queue, _sd: &egui_wgpu::ScreenDescriptor, encoder: &mut wgpu::CommandEncoder, res: &mut egui_wgpu::CallbackResources) -> Vec<wgpu::CommandBuffer> {
+        if let Some(r) = res.get_mut::<SceneRenderer>() {
+            r.render(device, queue, encoder, &self.scene, &self.camera, self.size);
+        }
+        Vec::new()
+    }
+    fn paint(&self, _info: egui::PaintCallbackInfo, pass: &mut wgpu::RenderPass<'static>, res: &egui_wgpu::CallbackResources) {
+        if let Some(r) = res.get::<SceneRenderer>() {
+            r.blit(pass);
+        }
+    }
+}
+
+impl eframe::App for ConsoleApp {
+    fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+        self.frames.push_back(Instant::now());
+        while self.frames.len() > 120 {
+            self.frames.pop_front();
+        }
+        if let Some(s) = self.control.latest() {
+            self.last = Some(s);
+        }
+        self.keys(ui);
+        let Some(s) = self.last.clone() else {
+            ui.label("Starting the control loop …");
+            ui.ctx().request_repaint();
+            return;
+        };
+        egui::Panel::top("status").show(ui, |ui| status_strip(ui, &s));
+        egui::Panel::bottom("log").default_size(110.0).show(ui, |ui| {
+            egui::ScrollArea::vertical().stick_to_bottom(true).show(ui, |ui| {
+                for l in s.log.iter().rev().take(40).rev() {
+                    let c = match l.severity {
+                        Severity::Info => GREY,
+                        Severity::Warning => AMBER,
+                        Severity::Error => RED,
+                    };
+                    ui.label(RichText::new(format!("{:>8.2} s  {}", l.t_us as f64 * 1e-6, l.text)).color(c).monospace());
+                }
+            });
+        });
+        egui::Panel::right("controls").default_size(330.0).show(ui, |ui| self.controls(ui, &s));
+        egui::CentralPanel::default().show(ui, |ui| {
+            let w = ui.available_width();
+            let h = ui.available_height();
+            ui.horizontal(|ui| {
+                // The endoscope video takes the larger share (its own issue).
+                let (video, _) = ui.allocate_exact_size(egui::vec2(w * 0.55, h), egui::Sense::hover());
+                ui.painter().rect_filled(video, 4.0, Color32::from_rgb(25, 10, 12));
+                ui.painter().text(video.center(), egui::Align2::CENTER_CENTER, "Endoscope video: no camera connected", egui::FontId::proportional(18.0), GREY);
+                ui.vertical(|ui| self.view_3d(ui, &s));
+            });
+        });
+        ui.ctx().request_repaint();
+    }
+}
+
+impl ConsoleApp {
+    fn controls(&mut self, ui: &mut egui::Ui, s: &Snapshot) {
+        ui.heading("Control");
+        ui.horizontal(|ui| {
+            ui.label("Mode");
+            if ui.selectable_label(s.mode == Mode::Segment, "Segment mode").clicked() {
+                self.control.send(Intent::SetMode(Mode::Segment));
+            }
+            if ui.selectable_label(s.mode == Mode::Tip, "Tip mode").clicked() {
+                self.control.send(Intent::SetMode(Mode::Tip));
+            }
+        });
+        ui.horizontal(|ui| {
+            ui.label("Segment");
+            if ui.selectable_label(s.segment == SegmentSel::Proximal, "Proximal").clicked() {
+                self.control.send(Intent::SelectSegment(SegmentSel::Proximal));
+            }
+            if ui.selectable_label(s.segment == SegmentSel::Distal, "Distal").clicked() {
+                self.control.send(Intent::SelectSegment(SegmentSel::Distal));
+            }
+        });
+        let mut scale = s.scale;
+        if ui.add(egui::Slider::new(&mut scale, 0.1..=2.0).text("Motion scale")).changed() {
+            self.control.send(Intent::Scale(scale));
+        }
+        let mut tour = s.tour;
+        if ui.checkbox(&mut tour, "Demo tour").changed() {
+            self.control.send(Intent::Tour(tour));
+        }
+        ui.checkbox(&mut self.show_ghost, "Measured shape (ghost)");
+        ui.add_space(6.0);
+        let estop = egui::Button::new(RichText::new("E-STOP").size(26.0).strong().color(Color32::WHITE)).fill(RED).min_size(egui::vec2(300.0, 56.0));
+        if ui.add(estop).clicked() {
+            self.control.send(Intent::EStop);
+        }
+        ui.horizontal(|ui| {
+            if ui.button("Reset").clicked() {
+                self.control.send(Intent::Reset);
+            }
+            if ui.button("Enable drives").clicked() {
+                self.control.send(Intent::Enable);
+            }
+            if ui.button("Disable drives").clicked() {
+                self.control.send(Intent::Disable);
+            }
+        });
+        ui.label(RichText::new("Keys: Space deadman · arrows stick · PgUp/PgDn advance/retract · Tab segment · M mode · Shift clutch · Esc e-stop").size(11.0).color(GREY));
+        ui.separator();
+        let st = &s.stats;
+        ui.label(format!("Control loop {:.0} Hz (period {:.0} µs), jitter p99 {:.0} µs", st.rate_hz, st.period_us, st.jitter_p99_us));
+        ui.label(format!("Overruns {} · late wake-ups {} · work p99 {:.0} µs", st.overruns, st.late_ticks, st.work_p99_us));
+        ui.label(format!("Input → command p99 {:.0} µs · screen {:.0} fps", st.latency_p99_us, self.fps()));
+        if let Some(u) = &s.device.unit {
+            ui.label(format!("Unit {} · firmware {}.{}.{}", u.serial, u.firmware[0], u.firmware[1], u.firmware[2]));
+        }
+        if let Some(c) = s.device.commanded {
+            let p = self.robot.forward(&c).tip_in_base();
+            ui.label(format!("Tip ({:.1}, {:.1}, {:.1}) mm", p.x, p.y, p.z));
+        }
+        ui.separator();
+        self.plots(ui, s);
+    }
+
+    fn plots(&self, ui: &mut egui::Ui, s: &Snapshot) {
+        use egui_plot::{Legend, Line, Plot, PlotPoints};
+        let names = ["q_p mm", "d_p mm", "φ_p rad", "q_d mm", "d_d mm", "φ_d rad"];
+        let plot_for = |ui: &mut egui::Ui, id: &str, idx: [usize; 3]| {
+            Plot::new(id).height(110.0).legend(Legend::default()).allow_scroll(false).show(ui, |p| {
+                for &i in &idx {
+                    let cmd: PlotPoints = s.history.iter().map(|(t, c, _)| [*t, c.to_vector()[i]]).collect();
+                    let meas: PlotPoints = s.history.iter().filter_map(|(t, _, m)| m.map(|m| [*t, m.to_vector()[i]])).collect();
+                    p.line(Line::new(format!("{} cmd", names[i]), cmd));
+                    p.line(Line::new(format!("{} meas", names[i]), meas).style(egui_plot::LineStyle::dashed_dense()));
+                }
+            });
+        };
+        ui.label("Proximal: commanded (solid) vs measured (dashed)");
+        plot_for(ui, "prox", [0, 1, 2]);
+        ui.label("Distal");
+        plot_for(ui, "dist", [3, 4, 5]);
+    }
+}
+
+/// Opens the console window (demo mode: the simulated unit).
+pub fn run(opts: Options) -> ExitCode {
+    let _ = opts.demo; // demo is the only device until a device config is given
+    let robot = Robot::default();
+    let start = Instant::now();
+    let controller = Controller::new(crate::demo::demo_device(robot.clone(), 1), ControlConfig::default(), true);
+    let pollers: Vec<Box<dyn control::InputPoller>> = crate::input::gamepad_poller().into_iter().collect();
+    let handle = control::spawn(controller, pollers, start);
+    let native = eframe::NativeOptions {
+        viewport: egui::ViewportBuilder::default().with_title("dissector-console — demo (simulated unit)").with_inner_size([1280.0, 800.0]),
+        renderer: eframe::Renderer::Wgpu,
+        ..eframe::NativeOptions::default()
+    };
+    let result = eframe::run_native("dissector-console", native, Box::new(move |cc| Ok(Box::new(ConsoleApp::new(handle, robot, cc.wgpu_render_state.as_ref())))));
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("dissector-console: cannot open the console window: {e}");
+            ExitCode::from(1)
+        }
+    }
+}

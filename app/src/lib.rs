@@ -1,0 +1,12 @@
+//! The surgeon console of the robotized steerable dissector: the GUI, the
+//! control thread, input devices, and the headless command lines. The
+//! binary `dissector-console` (main.rs) only parses arguments.
+
+pub mod control;
+pub mod demo;
+pub mod gui;
+pub mod input;
+pub mod joystick_cmd;
+pub mod kin;
+pub mod scene;
+pub mod sim_cmd;

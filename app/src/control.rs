@@ -647,7 +647,8 @@ pub fn spawn(mut controller: Controller, mut pollers: Vec<Box<dyn InputPoller>>,
         .spawn(move || {
             // Real-time scheduling where the system allows it: on a loaded
             // machine a normal thread is woken late by milliseconds.
-            if let Err(e) = raise_priority() {
+            if std::env::var_os("DISSECTOR_NO_RT").is_some() {
+            } else if let Err(e) = raise_priority() {
                 controller.say(0, Severity::Warning, format!("Control thread runs without real-time priority ({e}); expect jitter."));
             }
             let mut next = Instant::now();

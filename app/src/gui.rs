@@ -26,20 +26,23 @@ pub struct ConsoleApp {
     show_ghost: bool,
     frames: std::collections::VecDeque<Instant>,
     last: Option<Arc<Snapshot>>,
+    /// Smoothed time to build a frame's UI, ms.
+    ui_ms: f64,
 }
 
 impl ConsoleApp {
     /// A console over `control`; `wgpu` is the renderer's state when there is one.
     #[must_use]
     pub fn new(control: ControlHandle, robot: Robot, wgpu: Option<&egui_wgpu::RenderState>) -> Self {
-        let has_3d = if let Some(rs) = wgpu {
-            let r = SceneRenderer::new(&rs.device, Some(rs.target_format));
+        let has_3d = if let Some(rs) = wgpu.filter(|_| std::env::var_os("DISSECTOR_NO_3D").is_none()) {
+            let samples = if std::env::var_os("DISSECTOR_NO_MSAA").is_some() { 1 } else { scene::sample_count(&rs.adapter) };
+            let r = SceneRenderer::new(&rs.device, samples, Some(rs.target_format));
             rs.renderer.write().callback_resources.insert(r);
             true
         } else {
             false
         };
-        Self { control, robot, camera: OrbitCamera::default(), has_3d, show_ghost: true, frames: Default::default(), last: None }
+        Self { control, robot, camera: OrbitCamera::default(), has_3d, show_ghost: true, frames: Default::default(), last: None, ui_ms: 0.0 }
     }
 
     fn fps(&self) -> f64 {
@@ -216,9 +219,46 @@ impl egui_wgpu::CallbackTrait for SceneCallback {
     }
 }
 
+/// A panel frame that paints nothing: the window's clear colour is the
+/// background. On a software rasteriser every full-window fill costs a
+/// frame's worth of time.
+fn bare() -> egui::Frame {
+    egui::Frame::NONE.inner_margin(egui::Margin::same(6))
+}
+
 impl eframe::App for ConsoleApp {
+    fn clear_color(&self, visuals: &egui::Visuals) -> [f32; 4] {
+        visuals.panel_fill.to_normalized_gamma_f32()
+    }
+
     fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+        let began = Instant::now();
+        self.ui_inner(ui);
+        let ms = began.elapsed().as_secs_f64() * 1e3;
+        if std::env::var_os("DISSECTOR_FPS").is_some() && self.frames.len() % 60 == 0 {
+            eprintln!("fps {:.1}", self.fps());
+        }
+        self.ui_ms = 0.9 * self.ui_ms + 0.1 * ms;
+    }
+}
+
+impl ConsoleApp {
+    fn ui_inner(&mut self, ui: &mut egui::Ui) {
         self.frames.push_back(Instant::now());
+        if std::env::var_os("DISSECTOR_BLANK2").is_some() {
+            if let Some(s) = self.control.latest() {
+                self.last = Some(s);
+            }
+            self.keys(ui);
+        }
+        if std::env::var_os("DISSECTOR_BLANK").is_some() {
+            while self.frames.len() > 120 {
+                self.frames.pop_front();
+            }
+            ui.label(format!("blank {:.1} fps", self.fps()));
+            ui.ctx().request_repaint();
+            return;
+        }
         while self.frames.len() > 120 {
             self.frames.pop_front();
         }
@@ -231,8 +271,11 @@ impl eframe::App for ConsoleApp {
             ui.ctx().request_repaint();
             return;
         };
-        egui::Panel::top("status").show(ui, |ui| status_strip(ui, &s));
-        egui::Panel::bottom("log").default_size(110.0).show(ui, |ui| {
+        let skip = std::env::var("DISSECTOR_SKIP").unwrap_or_default();
+        if !skip.contains("status") {
+            egui::Panel::top("status").frame(bare()).show(ui, |ui| status_strip(ui, &s));
+        }
+        if !skip.contains("log") { egui::Panel::bottom("log").frame(bare()).default_size(110.0).show(ui, |ui| {
             egui::ScrollArea::vertical().stick_to_bottom(true).show(ui, |ui| {
                 for l in s.log.iter().rev().take(40).rev() {
                     let c = match l.severity {
@@ -243,15 +286,20 @@ impl eframe::App for ConsoleApp {
                     ui.label(RichText::new(format!("{:>8.2} s  {}", l.t_us as f64 * 1e-6, l.text)).color(c).monospace());
                 }
             });
-        });
-        egui::Panel::right("controls").default_size(330.0).show(ui, |ui| self.controls(ui, &s));
-        egui::CentralPanel::default().show(ui, |ui| {
+        }); }
+        if !skip.contains("controls") {
+            egui::Panel::right("controls").frame(bare()).default_size(330.0).show(ui, |ui| self.controls(ui, &s));
+        }
+        egui::CentralPanel::default().frame(bare()).show(ui, |ui| {
             let w = ui.available_width();
             let h = ui.available_height();
             ui.horizontal(|ui| {
                 // The endoscope video takes the larger share (its own issue).
                 let (video, _) = ui.allocate_exact_size(egui::vec2(w * 0.55, h), egui::Sense::hover());
-                ui.painter().rect_filled(video, 4.0, Color32::from_rgb(25, 10, 12));
+                // an outline, not a fill: on a software rasteriser every
+                // large fill costs milliseconds (the video itself comes with
+                // its own issue)
+                ui.painter().rect_stroke(video, 4.0, egui::Stroke::new(1.0, Color32::from_rgb(90, 40, 45)), egui::StrokeKind::Inside);
                 ui.painter().text(video.center(), egui::Align2::CENTER_CENTER, "Endoscope video: no camera connected", egui::FontId::proportional(18.0), GREY);
                 ui.vertical(|ui| self.view_3d(ui, &s));
             });
@@ -311,7 +359,7 @@ impl ConsoleApp {
         let st = &s.stats;
         ui.label(format!("Control loop {:.0} Hz (period {:.0} µs), jitter p99 {:.0} µs", st.rate_hz, st.period_us, st.jitter_p99_us));
         ui.label(format!("Overruns {} · late wake-ups {} · work p99 {:.0} µs", st.overruns, st.late_ticks, st.work_p99_us));
-        ui.label(format!("Input → command p99 {:.0} µs · screen {:.0} fps", st.latency_p99_us, self.fps()));
+        ui.label(format!("Input to command p99 {:.0} µs · screen {:.0} fps (UI {:.1} ms)", st.latency_p99_us, self.fps(), self.ui_ms));
         if let Some(u) = &s.device.unit {
             ui.label(format!("Unit {} · firmware {}.{}.{}", u.serial, u.firmware[0], u.firmware[1], u.firmware[2]));
         }
@@ -320,23 +368,28 @@ impl ConsoleApp {
             ui.label(format!("Tip ({:.1}, {:.1}, {:.1}) mm", p.x, p.y, p.z));
         }
         ui.separator();
-        self.plots(ui, s);
+        if std::env::var_os("DISSECTOR_NO_PLOTS").is_none() {
+            self.plots(ui, s);
+        }
     }
 
     fn plots(&self, ui: &mut egui::Ui, s: &Snapshot) {
         use egui_plot::{Legend, Line, Plot, PlotPoints};
         let names = ["q_p mm", "d_p mm", "φ_p rad", "q_d mm", "d_d mm", "φ_d rad"];
         let plot_for = |ui: &mut egui::Ui, id: &str, idx: [usize; 3]| {
-            Plot::new(id).height(110.0).legend(Legend::default()).allow_scroll(false).show(ui, |p| {
+            Plot::new(id).height(110.0).legend(Legend::default()).allow_scroll(false).show_background(false).show(ui, |p| {
                 for &i in &idx {
-                    let cmd: PlotPoints = s.history.iter().map(|(t, c, _)| [*t, c.to_vector()[i]]).collect();
-                    let meas: PlotPoints = s.history.iter().filter_map(|(t, _, m)| m.map(|m| [*t, m.to_vector()[i]])).collect();
-                    p.line(Line::new(format!("{} cmd", names[i]), cmd));
-                    p.line(Line::new(format!("{} meas", names[i]), meas).style(egui_plot::LineStyle::dashed_dense()));
+                    // the last 10 s, every other sample: enough for the eye,
+                    // cheap to tessellate on a software renderer
+                    let recent = s.history.iter().rev().take(1000).step_by(2).rev();
+                    let cmd: PlotPoints = recent.clone().map(|(t, c, _)| [*t, c.to_vector()[i]]).collect();
+                    let meas: PlotPoints = recent.filter_map(|(t, _, m)| m.map(|m| [*t, m.to_vector()[i]])).collect();
+                    p.line(Line::new(format!("{} cmd", names[i]), cmd).width(1.5));
+                    p.line(Line::new(format!("{} meas", names[i]), meas).width(1.0));
                 }
             });
         };
-        ui.label("Proximal: commanded (solid) vs measured (dashed)");
+        ui.label("Proximal: commanded (thick) vs measured (thin)");
         plot_for(ui, "prox", [0, 1, 2]);
         ui.label("Distal");
         plot_for(ui, "dist", [3, 4, 5]);
@@ -354,6 +407,12 @@ pub fn run(opts: Options) -> ExitCode {
     let native = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default().with_title("dissector-console — demo (simulated unit)").with_inner_size([1280.0, 800.0]),
         renderer: eframe::Renderer::Wgpu,
+        // Frames as fast as they come: the screen shows live state, and a
+        // software rasteriser without a vertical blank waits long on vsync.
+        wgpu_options: egui_wgpu::WgpuConfiguration {
+            surface: egui_wgpu::SurfaceConfig { present_mode: wgpu::PresentMode::AutoNoVsync, ..egui_wgpu::SurfaceConfig::LOW_LATENCY },
+            ..egui_wgpu::WgpuConfiguration::default()
+        },
         ..eframe::NativeOptions::default()
     };
     let result = eframe::run_native("dissector-console", native, Box::new(move |cc| Ok(Box::new(ConsoleApp::new(handle, robot, cc.wgpu_render_state.as_ref())))));

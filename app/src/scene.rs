@@ -16,6 +16,7 @@ pub const BLIT_WGSL: &str = include_str!("../../shaders/blit.wgsl");
 /// Offscreen colour format (display values, as egui's own targets).
 pub const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
 pub const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
+/// Multisampling used when the adapter offers it.
 pub const SAMPLES: u32 = 4;
 pub const BACKGROUND: [f64; 4] = [0.07, 0.08, 0.10, 1.0];
 
@@ -47,7 +48,7 @@ pub struct OrbitCamera {
 
 impl Default for OrbitCamera {
     fn default() -> Self {
-        Self { target: Point3::new(5.0, 0.0, 32.0), yaw: -0.5, pitch: 0.35, distance_mm: 120.0, fov_y_rad: 40f64.to_radians() }
+        Self { target: Point3::new(0.0, 0.0, 28.0), yaw: 0.35, pitch: 0.35, distance_mm: 150.0, fov_y_rad: 40f64.to_radians() }
     }
 }
 
@@ -56,7 +57,7 @@ impl OrbitCamera {
     #[must_use]
     pub fn eye(&self) -> Point3<f64> {
         // spherical about the target, up = +x
-        let dir = Vector3::new(self.pitch.sin(), -self.yaw.cos() * self.pitch.cos(), self.yaw.sin() * self.pitch.cos());
+        let dir = Vector3::new(self.pitch.sin(), self.yaw.cos() * self.pitch.cos(), self.yaw.sin() * self.pitch.cos());
         self.target + dir * self.distance_mm
     }
 
@@ -190,7 +191,8 @@ impl Scene {
 /// Offscreen targets of one size.
 struct Targets {
     size: (u32, u32),
-    msaa: wgpu::TextureView,
+    /// The multisampled target, when multisampling.
+    msaa: Option<wgpu::TextureView>,
     resolved: wgpu::Texture,
     resolved_view: wgpu::TextureView,
     depth: wgpu::TextureView,
@@ -206,6 +208,7 @@ pub struct SceneRenderer {
     vertices: Option<(wgpu::Buffer, u64)>,
     targets: Option<Targets>,
     counts: (u32, u32, u32),
+    samples: u32,
     // blit into egui's pass
     blit: Option<Blit>,
 }
@@ -217,7 +220,15 @@ struct Blit {
     bind_group: Option<wgpu::BindGroup>,
 }
 
-fn pipeline(device: &wgpu::Device, layout: &wgpu::PipelineLayout, module: &wgpu::ShaderModule, topology: wgpu::PrimitiveTopology, depth_write: bool, label: &str) -> wgpu::RenderPipeline {
+/// 4x multisampling if the adapter offers it for the view's format, else 1.
+#[must_use]
+pub fn sample_count(adapter: &wgpu::Adapter) -> u32 {
+    let f = adapter.get_texture_format_features(COLOR_FORMAT).flags;
+    let d = adapter.get_texture_format_features(DEPTH_FORMAT).flags;
+    if f.sample_count_supported(SAMPLES) && d.sample_count_supported(SAMPLES) { SAMPLES } else { 1 }
+}
+
+fn pipeline(device: &wgpu::Device, layout: &wgpu::PipelineLayout, module: &wgpu::ShaderModule, topology: wgpu::PrimitiveTopology, depth_write: bool, samples: u32, label: &str) -> wgpu::RenderPipeline {
     device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
         label: Some(label),
         layout: Some(layout),
@@ -239,7 +250,7 @@ fn pipeline(device: &wgpu::Device, layout: &wgpu::PipelineLayout, module: &wgpu:
             stencil: wgpu::StencilState::default(),
             bias: wgpu::DepthBiasState::default(),
         }),
-        multisample: wgpu::MultisampleState { count: SAMPLES, mask: !0, alpha_to_coverage_enabled: false },
+        multisample: wgpu::MultisampleState { count: samples, mask: !0, alpha_to_coverage_enabled: false },
         fragment: Some(wgpu::FragmentState {
             module,
             entry_point: Some("fs_main"),
@@ -252,10 +263,11 @@ fn pipeline(device: &wgpu::Device, layout: &wgpu::PipelineLayout, module: &wgpu:
 }
 
 impl SceneRenderer {
-    /// Pipelines for the offscreen image; with `blit_format`, also the copy
-    /// into a render pass of that format (egui's).
+    /// Pipelines for the offscreen image with `samples` per pixel (see
+    /// [`sample_count`]); with `blit_format`, also the copy into a render
+    /// pass of that format (egui's).
     #[must_use]
-    pub fn new(device: &wgpu::Device, blit_format: Option<wgpu::TextureFormat>) -> Self {
+    pub fn new(device: &wgpu::Device, samples: u32, blit_format: Option<wgpu::TextureFormat>) -> Self {
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor { label: Some("scene.wgsl"), source: wgpu::ShaderSource::Wgsl(SCENE_WGSL.into()) });
         let bgl = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("scene uniforms"),
@@ -313,9 +325,10 @@ impl SceneRenderer {
             Blit { pipeline, layout, sampler, bind_group: None }
         });
         Self {
-            opaque: pipeline(device, &layout, &module, wgpu::PrimitiveTopology::TriangleList, true, "scene opaque"),
-            translucent: pipeline(device, &layout, &module, wgpu::PrimitiveTopology::TriangleList, false, "scene translucent"),
-            lines: pipeline(device, &layout, &module, wgpu::PrimitiveTopology::LineList, true, "scene lines"),
+            opaque: pipeline(device, &layout, &module, wgpu::PrimitiveTopology::TriangleList, true, samples, "scene opaque"),
+            translucent: pipeline(device, &layout, &module, wgpu::PrimitiveTopology::TriangleList, false, samples, "scene translucent"),
+            lines: pipeline(device, &layout, &module, wgpu::PrimitiveTopology::LineList, true, samples, "scene lines"),
+            samples,
             uniforms,
             bind_group,
             vertices: None,
@@ -333,9 +346,9 @@ impl SceneRenderer {
         let tex = |label, format, samples, usage| {
             device.create_texture(&wgpu::TextureDescriptor { label: Some(label), size: extent, mip_level_count: 1, sample_count: samples, dimension: wgpu::TextureDimension::D2, format, usage, view_formats: &[] })
         };
-        let msaa = tex("scene msaa", COLOR_FORMAT, SAMPLES, wgpu::TextureUsages::RENDER_ATTACHMENT);
+        let msaa = (self.samples > 1).then(|| tex("scene msaa", COLOR_FORMAT, self.samples, wgpu::TextureUsages::RENDER_ATTACHMENT));
         let resolved = tex("scene image", COLOR_FORMAT, 1, wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_SRC);
-        let depth = tex("scene depth", DEPTH_FORMAT, SAMPLES, wgpu::TextureUsages::RENDER_ATTACHMENT);
+        let depth = tex("scene depth", DEPTH_FORMAT, self.samples, wgpu::TextureUsages::RENDER_ATTACHMENT);
         let resolved_view = resolved.create_view(&wgpu::TextureViewDescriptor::default());
         if let Some(b) = &mut self.blit {
             b.bind_group = Some(device.create_bind_group(&wgpu::BindGroupDescriptor {
@@ -346,7 +359,7 @@ impl SceneRenderer {
         }
         self.targets = Some(Targets {
             size,
-            msaa: msaa.create_view(&wgpu::TextureViewDescriptor::default()),
+            msaa: msaa.map(|m| m.create_view(&wgpu::TextureViewDescriptor::default())),
             resolved,
             resolved_view,
             depth: depth.create_view(&wgpu::TextureViewDescriptor::default()),
@@ -379,12 +392,12 @@ impl SceneRenderer {
         let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
             label: Some("scene"),
             color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                view: &t.msaa,
+                view: t.msaa.as_ref().unwrap_or(&t.resolved_view),
                 depth_slice: None,
-                resolve_target: Some(&t.resolved_view),
+                resolve_target: t.msaa.as_ref().map(|_| &t.resolved_view),
                 ops: wgpu::Operations {
                     load: wgpu::LoadOp::Clear(wgpu::Color { r: BACKGROUND[0], g: BACKGROUND[1], b: BACKGROUND[2], a: BACKGROUND[3] }),
-                    store: wgpu::StoreOp::Discard,
+                    store: if t.msaa.is_some() { wgpu::StoreOp::Discard } else { wgpu::StoreOp::Store },
                 },
             })],
             depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {

@@ -121,7 +121,7 @@ pub struct DeviceSnapshot {
     pub commanded: Option<Joints>,
     /// The joints measured from the magnetic encoders.
     pub measured: Option<Joints>,
-    /// A joint was held at its range or rate limit on the last tick.
+    /// A joint target was clamped to its range on the last tick.
     pub limited: [bool; 6],
     pub telemetry: Option<Telemetry>,
 }
@@ -365,9 +365,6 @@ impl<T: Transport> Device<T> {
             let v_cap = vmax.min(stop_v.max(amax * dt));
             let v = want_v.clamp(-v_cap, v_cap);
             let v = v.clamp(self.velocity[i] - amax * dt, self.velocity[i] + amax * dt);
-            if (v - want_v).abs() > 1e-12 {
-                self.limited[i] = true;
-            }
             self.velocity[i] = v;
             next[i] = from[i] + v * dt;
         }

@@ -13,7 +13,7 @@ use dissector_core::{IkSolver, IkStatus, IkTarget, Joints, Robot};
 use dissector_device::supervisor::{Device, DeviceSnapshot};
 use nalgebra::{Point3, Vector3};
 use std::collections::VecDeque;
-use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
+use std::sync::mpsc::{SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -69,7 +69,16 @@ pub struct InputSample {
 impl InputSample {
     #[must_use]
     pub fn idle(t_us: u64, source: InputSource) -> Self {
-        Self { t_us, source, x: 0.0, y: 0.0, advance: 0.0, retract: 0.0, deadman: false, clutch: false }
+        Self {
+            t_us,
+            source,
+            x: 0.0,
+            y: 0.0,
+            advance: 0.0,
+            retract: 0.0,
+            deadman: false,
+            clutch: false,
+        }
     }
 }
 
@@ -165,7 +174,13 @@ pub struct ControlConfig {
 
 impl Default for ControlConfig {
     fn default() -> Self {
-        Self { rate_hz: 1000.0, tip_speed_mm_s: 6.0, insert_speed_mm_s: 4.0, input_timeout_us: 100_000, tour_after_idle_us: Some(3_000_000) }
+        Self {
+            rate_hz: 1000.0,
+            tip_speed_mm_s: 6.0,
+            insert_speed_mm_s: 4.0,
+            input_timeout_us: 100_000,
+            tour_after_idle_us: Some(3_000_000),
+        }
     }
 }
 
@@ -181,7 +196,11 @@ impl Tour {
     fn new(start_us: u64) -> Self {
         let mut targets: Vec<Point3<f64>> = paths::spiral().iter().map(|t| t.tip_in_base).collect();
         targets.extend(paths::circle().iter().step_by(4).map(|t| t.tip_in_base));
-        Self { targets, dwell_s: 0.35, start_us }
+        Self {
+            targets,
+            dwell_s: 0.35,
+            start_us,
+        }
     }
     /// The target at `t_us`, interpolated between path points.
     fn target(&self, t_us: u64) -> Point3<f64> {
@@ -234,6 +253,8 @@ pub struct Controller {
 }
 
 const STATS_WINDOW: usize = 5000;
+/// A nested depth below this counts as "at the boundary" for bending.
+const NESTED_SNAP_MM: f64 = 0.05;
 
 fn percentile(v: &VecDeque<f64>, p: f64) -> f64 {
     if v.is_empty() {
@@ -255,7 +276,13 @@ impl Controller {
         // it: the IK never plans a jump it cannot make.
         let sup = dissector_device::supervisor::SupervisorConfig::default();
         let step: [f64; 6] = std::array::from_fn(|i| sup.max_velocity[i] / rate * 4.0);
-        let ik = IkSolver::with_options(&robot, IkOptions { max_step: Some(step), ..IkOptions::from(robot.ik) });
+        let ik = IkSolver::with_options(
+            &robot,
+            IkOptions {
+                max_step: Some(step),
+                ..IkOptions::from(robot.ik)
+            },
+        );
         let mut c = Self {
             cfg,
             device,
@@ -339,7 +366,11 @@ impl Controller {
                     self.mode = m;
                     self.target = None;
                     self.joint_goal = None;
-                    self.say(now_us, Severity::Info, format!("{} mode.", if m == Mode::Tip { "Tip" } else { "Segment" }));
+                    self.say(
+                        now_us,
+                        Severity::Info,
+                        format!("{} mode.", if m == Mode::Tip { "Tip" } else { "Segment" }),
+                    );
                 }
             }
             Intent::SelectSegment(s) => {
@@ -347,7 +378,11 @@ impl Controller {
                 self.joint_goal = None;
             }
             Intent::ToggleSegment => {
-                self.segment = if self.segment == SegmentSel::Proximal { SegmentSel::Distal } else { SegmentSel::Proximal };
+                self.segment = if self.segment == SegmentSel::Proximal {
+                    SegmentSel::Distal
+                } else {
+                    SegmentSel::Proximal
+                };
                 self.joint_goal = None;
             }
             Intent::Scale(s) => self.scale = s.clamp(0.1, 2.0),
@@ -363,7 +398,11 @@ impl Controller {
             }
             Intent::Enable => {
                 if !self.device.enable() {
-                    self.say(now_us, Severity::Warning, "Drives not enabled: clear the faults first (Reset).".into());
+                    self.say(
+                        now_us,
+                        Severity::Warning,
+                        "Drives not enabled: clear the faults first (Reset).".into(),
+                    );
                 }
             }
             Intent::Disable => self.device.disable(),
@@ -407,15 +446,20 @@ impl Controller {
         if input.is_some() {
             self.last_input_us = now_us;
             self.tour = None;
-        } else if self.tour_enabled && self.tour.is_none() {
-            if let Some(idle) = self.cfg.tour_after_idle_us {
-                if now_us.saturating_sub(self.last_input_us) >= idle && self.device.snapshot().enabled {
-                    self.tour = Some(Tour::new(now_us));
-                    self.mode = Mode::Tip;
-                    self.target = None;
-                    self.say(now_us, Severity::Info, "Demo tour: following the spiral and the circle (any input takes over).".into());
-                }
-            }
+        } else if self.tour_enabled
+            && self.tour.is_none()
+            && let Some(idle) = self.cfg.tour_after_idle_us
+            && now_us.saturating_sub(self.last_input_us) >= idle
+            && self.device.snapshot().enabled
+        {
+            self.tour = Some(Tour::new(now_us));
+            self.mode = Mode::Tip;
+            self.target = None;
+            self.say(
+                now_us,
+                Severity::Info,
+                "Demo tour: following the spiral and the circle (any input takes over).".into(),
+            );
         }
 
         let snap = self.device.snapshot();
@@ -434,8 +478,9 @@ impl Controller {
             self.say(now_us, Severity::Info, "Drives enabled.".into());
         }
         if d.faults.len() > self.seen_faults {
-            for f in d.faults[self.seen_faults..].to_vec() {
-                self.say(now_us, Severity::Error, f.to_string());
+            let new: Vec<String> = d.faults[self.seen_faults..].iter().map(ToString::to_string).collect();
+            for text in new {
+                self.say(now_us, Severity::Error, text);
             }
         }
         self.seen_faults = d.faults.len();
@@ -466,7 +511,14 @@ impl Controller {
             deadman: input.is_some(),
             clutch: input.is_some_and(|i| i.clutch),
             scale: self.scale,
-            source: input.map_or(if self.tour.is_some() { InputSource::Tour } else { InputSource::None }, |i| i.source),
+            source: input.map_or(
+                if self.tour.is_some() {
+                    InputSource::Tour
+                } else {
+                    InputSource::None
+                },
+                |i| i.source,
+            ),
             tour: self.tour.is_some(),
             device: d,
             ik_status: if self.mode == Mode::Tip { self.ik_status } else { None },
@@ -537,6 +589,13 @@ impl Controller {
                             j.q_p_mm = self.robot.joints.q_p_mm.clamp(j.q_p_mm + insert);
                         }
                         SegmentSel::Distal => {
+                            // A distal tube nested by no more than encoder noise is
+                            // at the boundary: take it as free so that it can bend.
+                            // Deeper nested, it bends with the proximal (nested
+                            // rule) until it is advanced.
+                            if j.q_d_mm < 0.0 && j.q_d_mm > -NESTED_SNAP_MM {
+                                j.q_d_mm = 0.0;
+                            }
                             j.d_d_mm = pull;
                             if phi.is_finite() {
                                 j.phi_d_rad = phi;
@@ -558,7 +617,8 @@ impl Controller {
                     let up = r * Vector3::x();
                     let right = r * Vector3::y();
                     let fwd = r * Vector3::z();
-                    let v = (right * inp.x + up * inp.y) * self.cfg.tip_speed_mm_s + fwd * ((inp.advance - inp.retract) * self.cfg.insert_speed_mm_s);
+                    let v = (right * inp.x + up * inp.y) * self.cfg.tip_speed_mm_s
+                        + fwd * ((inp.advance - inp.retract) * self.cfg.insert_speed_mm_s);
                     target += v * self.scale * dt_s;
                 }
                 self.solve_tip(target, base)
@@ -569,10 +629,20 @@ impl Controller {
     /// IK towards `target`, warm from `base`; the target is clamped to what
     /// is reachable.
     fn solve_tip(&mut self, target: Point3<f64>, base: &Joints) -> Joints {
-        let s = self.ik.solve(&IkTarget { tip_in_base: target, z_in_base: None }, Some(base));
+        let s = self.ik.solve(
+            &IkTarget {
+                tip_in_base: target,
+                z_in_base: None,
+            },
+            Some(base),
+        );
         self.ik_status = Some(s.status);
         self.out_of_reach = s.status == IkStatus::Unreachable && !s.step_limited;
-        self.target = Some(if self.out_of_reach { self.robot.forward(&s.joints).tip_in_base() } else { target });
+        self.target = Some(if self.out_of_reach {
+            self.robot.forward(&s.joints).tip_in_base()
+        } else {
+            target
+        });
         s.joints
     }
 }
@@ -623,21 +693,90 @@ impl Drop for ControlHandle {
     }
 }
 
+/// What the screen needs of the control loop: send intents, read the latest
+/// snapshot, stamp key samples with the loop's clock.
+pub trait ControlPort {
+    fn send(&self, intent: Intent) -> bool;
+    fn latest(&self) -> Option<Arc<Snapshot>>;
+    fn now_us(&self) -> u64;
+}
+
+impl ControlPort for ControlHandle {
+    fn send(&self, intent: Intent) -> bool {
+        ControlHandle::send(self, intent)
+    }
+    fn latest(&self) -> Option<Arc<Snapshot>> {
+        ControlHandle::latest(self)
+    }
+    fn now_us(&self) -> u64 {
+        ControlHandle::now_us(self)
+    }
+}
+
+/// The control loop stepped by its reader on a simulated clock: each
+/// [`ControlPort::latest`] moves time on by `frame_us` in ticks of the
+/// loop's period. Deterministic: for UI tests.
+pub struct SteppedControl {
+    inner: std::cell::RefCell<(Controller, u64)>,
+    frame_us: u64,
+}
+
+impl SteppedControl {
+    #[must_use]
+    pub fn new(controller: Controller, frame_us: u64) -> Self {
+        Self {
+            inner: std::cell::RefCell::new((controller, 0)),
+            frame_us,
+        }
+    }
+}
+
+impl ControlPort for SteppedControl {
+    fn send(&self, intent: Intent) -> bool {
+        let mut g = self.inner.borrow_mut();
+        let now = g.1;
+        g.0.handle(now, intent);
+        true
+    }
+    fn latest(&self) -> Option<Arc<Snapshot>> {
+        let mut g = self.inner.borrow_mut();
+        let period = (1e6 / g.0.cfg.rate_hz).round().max(1.0) as u64;
+        let end = g.1 + self.frame_us;
+        while g.1 < end {
+            g.1 += period;
+            let now = g.1;
+            g.0.tick(now);
+        }
+        let now = g.1;
+        Some(Arc::new(g.0.snapshot(now)))
+    }
+    fn now_us(&self) -> u64 {
+        self.inner.borrow().1
+    }
+}
+
 /// Something polled each tick for input (gamepad, wireless joystick).
 pub trait InputPoller: Send {
     fn poll(&mut self, now_us: u64, log: &mut dyn FnMut(Severity, String)) -> Option<InputSample>;
 }
 
 fn raise_priority() -> Result<(), String> {
-    use thread_priority::{RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy, set_thread_priority_and_policy, thread_native_id};
+    use thread_priority::{
+        RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy, set_thread_priority_and_policy, thread_native_id,
+    };
     let prio = ThreadPriority::Crossplatform(50u8.try_into().map_err(|e| format!("{e:?}"))?);
-    set_thread_priority_and_policy(thread_native_id(), prio, ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo)).map_err(|e| format!("{e:?}"))
+    set_thread_priority_and_policy(
+        thread_native_id(),
+        prio,
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    )
+    .map_err(|e| format!("{e:?}"))
 }
 
 /// Runs `controller` on a named thread at its rate; `start` is the clock's
 /// origin (shared with the UI, which stamps its key samples with it).
 pub fn spawn(mut controller: Controller, mut pollers: Vec<Box<dyn InputPoller>>, start: Instant) -> ControlHandle {
-    let (tx, rx): (SyncSender<(u64, Intent)>, Receiver<(u64, Intent)>) = std::sync::mpsc::sync_channel(64);
+    let (tx, rx) = std::sync::mpsc::sync_channel::<(u64, Intent)>(64);
     let shared: SharedSnapshot = Arc::new(Mutex::new(None));
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let (shared2, stop2) = (shared.clone(), stop.clone());
@@ -647,9 +786,12 @@ pub fn spawn(mut controller: Controller, mut pollers: Vec<Box<dyn InputPoller>>,
         .spawn(move || {
             // Real-time scheduling where the system allows it: on a loaded
             // machine a normal thread is woken late by milliseconds.
-            if std::env::var_os("DISSECTOR_NO_RT").is_some() {
-            } else if let Err(e) = raise_priority() {
-                controller.say(0, Severity::Warning, format!("Control thread runs without real-time priority ({e}); expect jitter."));
+            if let Err(e) = raise_priority() {
+                controller.say(
+                    0,
+                    Severity::Warning,
+                    format!("Control thread runs without real-time priority ({e}); expect jitter."),
+                );
             }
             let mut next = Instant::now();
             let mut last_publish_us = 0u64;
@@ -695,5 +837,11 @@ pub fn spawn(mut controller: Controller, mut pollers: Vec<Box<dyn InputPoller>>,
             }
         })
         .expect("spawn the control thread");
-    ControlHandle { intents: tx, snapshot: shared, start, stop, thread: Some(thread) }
+    ControlHandle {
+        intents: tx,
+        snapshot: shared,
+        start,
+        stop,
+        thread: Some(thread),
+    }
 }

@@ -14,7 +14,13 @@ use std::time::{Duration, Instant};
 /// The device of demo mode: a simulated unit that ships its calibration.
 #[must_use]
 pub fn demo_device(robot: Robot, seed: u64) -> Device {
-    let unit = SimUnit::calibrated(SimConfig { serial: "SIM-DEMO".into(), ..SimConfig::default() }, seed);
+    let unit = SimUnit::calibrated(
+        SimConfig {
+            serial: "SIM-DEMO".into(),
+            ..SimConfig::default()
+        },
+        seed,
+    );
     let transport: Box<dyn Transport> = Box::new(SimTransport::new(unit));
     Device::new(Link::new(transport, LinkTiming::default()), robot, SupervisorConfig::default())
 }
@@ -59,11 +65,16 @@ pub fn run(args: DemoArgs) -> ExitCode {
     if !args.headless {
         return crate::gui::run(crate::gui::Options { demo: true });
     }
-    if !(args.seconds.is_finite() && args.seconds > 0.0) || !(args.rate_hz.is_finite() && (10.0..=5000.0).contains(&args.rate_hz)) {
+    let valid = args.seconds.is_finite() && args.seconds > 0.0 && args.rate_hz.is_finite() && (10.0..=5000.0).contains(&args.rate_hz);
+    if !valid {
         eprintln!("dissector-console demo: --seconds must be > 0 and --rate-hz within 10 ... 5000");
         return ExitCode::from(2);
     }
-    let cfg = ControlConfig { rate_hz: args.rate_hz, tour_after_idle_us: None, ..ControlConfig::default() };
+    let cfg = ControlConfig {
+        rate_hz: args.rate_hz,
+        tour_after_idle_us: None,
+        ..ControlConfig::default()
+    };
     let controller = Controller::new(demo_device(Robot::default(), 1), cfg, true);
     let start = Instant::now();
     let handle = control::spawn(controller, vec![Box::new(ScriptedStick { start })], start);

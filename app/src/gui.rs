@@ -3,7 +3,9 @@
 //! The UI thread only draws the latest control snapshot and sends intents;
 //! it never waits on the robot.
 
-use crate::control::{self, ControlConfig, ControlHandle, Controller, InputSample, InputSource, Intent, Mode, SegmentSel, Severity, Snapshot};
+use crate::control::{
+    self, ControlConfig, ControlPort, Controller, InputSample, InputSource, Intent, Mode, SegmentSel, Severity, Snapshot,
+};
 use crate::scene::{self, OrbitCamera, Scene, SceneRenderer};
 use dissector_core::kinematics::Section;
 use dissector_core::{IkStatus, Robot};
@@ -19,7 +21,7 @@ pub struct Options {
 
 /// The console window.
 pub struct ConsoleApp {
-    control: ControlHandle,
+    control: Box<dyn ControlPort>,
     robot: Robot,
     camera: OrbitCamera,
     has_3d: bool,
@@ -28,21 +30,39 @@ pub struct ConsoleApp {
     last: Option<Arc<Snapshot>>,
     /// Smoothed time to build a frame's UI, ms.
     ui_ms: f64,
+    /// The on-screen deadman button is held.
+    deadman_button: bool,
 }
 
 impl ConsoleApp {
     /// A console over `control`; `wgpu` is the renderer's state when there is one.
     #[must_use]
-    pub fn new(control: ControlHandle, robot: Robot, wgpu: Option<&egui_wgpu::RenderState>) -> Self {
-        let has_3d = if let Some(rs) = wgpu.filter(|_| std::env::var_os("DISSECTOR_NO_3D").is_none()) {
-            let samples = if std::env::var_os("DISSECTOR_NO_MSAA").is_some() { 1 } else { scene::sample_count(&rs.adapter) };
+    pub fn new(control: Box<dyn ControlPort>, robot: Robot, wgpu: Option<&egui_wgpu::RenderState>) -> Self {
+        let has_3d = if let Some(rs) = wgpu {
+            let samples = scene::sample_count(&rs.adapter);
             let r = SceneRenderer::new(&rs.device, samples, Some(rs.target_format));
             rs.renderer.write().callback_resources.insert(r);
             true
         } else {
             false
         };
-        Self { control, robot, camera: OrbitCamera::default(), has_3d, show_ghost: true, frames: Default::default(), last: None, ui_ms: 0.0 }
+        Self {
+            control,
+            robot,
+            camera: OrbitCamera::default(),
+            has_3d,
+            show_ghost: true,
+            frames: Default::default(),
+            last: None,
+            ui_ms: 0.0,
+            deadman_button: false,
+        }
+    }
+
+    /// The snapshot on screen.
+    #[must_use]
+    pub fn snapshot(&self) -> Option<&Snapshot> {
+        self.last.as_deref()
     }
 
     fn fps(&self) -> f64 {
@@ -62,7 +82,7 @@ impl ConsoleApp {
                 y: axis(egui::Key::ArrowDown, egui::Key::ArrowUp),
                 advance: f64::from(u8::from(i.key_down(egui::Key::PageUp))),
                 retract: f64::from(u8::from(i.key_down(egui::Key::PageDown))),
-                deadman: i.key_down(egui::Key::Space),
+                deadman: i.key_down(egui::Key::Space) || self.deadman_button,
                 clutch: i.modifiers.shift,
             };
             let mut intents = Vec::new();
@@ -73,7 +93,11 @@ impl ConsoleApp {
                 intents.push(Intent::ToggleSegment);
             }
             if i.key_pressed(egui::Key::M) {
-                intents.push(Intent::SetMode(if self.last.as_ref().is_some_and(|s| s.mode == Mode::Tip) { Mode::Segment } else { Mode::Tip }));
+                intents.push(Intent::SetMode(if self.last.as_ref().is_some_and(|s| s.mode == Mode::Tip) {
+                    Mode::Segment
+                } else {
+                    Mode::Tip
+                }));
             }
             (s, intents)
         });
@@ -85,12 +109,17 @@ impl ConsoleApp {
 }
 
 fn chip(ui: &mut egui::Ui, label: &str, value: &str, color: Color32) {
-    egui::Frame::new().fill(color.gamma_multiply(0.25)).stroke(egui::Stroke::new(2.0, color)).inner_margin(egui::Margin::symmetric(10, 4)).corner_radius(4.0).show(ui, |ui| {
-        ui.vertical(|ui| {
-            ui.label(RichText::new(label).size(11.0).color(Color32::GRAY));
-            ui.label(RichText::new(value).size(22.0).strong().color(color));
+    egui::Frame::new()
+        .fill(color.gamma_multiply(0.25))
+        .stroke(egui::Stroke::new(2.0, color))
+        .inner_margin(egui::Margin::symmetric(10, 4))
+        .corner_radius(4.0)
+        .show(ui, |ui| {
+            ui.vertical(|ui| {
+                ui.label(RichText::new(label).size(11.0).color(Color32::GRAY));
+                ui.label(RichText::new(value).size(22.0).strong().color(color));
+            });
         });
-    });
 }
 
 const GREEN: Color32 = Color32::from_rgb(80, 200, 120);
@@ -107,8 +136,18 @@ fn status_strip(ui: &mut egui::Ui, s: &Snapshot) {
             LinkState::Incompatible { .. } => ("INCOMPATIBLE", RED),
         };
         chip(ui, "LINK", link, lc);
-        chip(ui, "DRIVES", if s.device.enabled { "ON" } else { "OFF" }, if s.device.enabled { GREEN } else { GREY });
-        chip(ui, "E-STOP", if s.device.estop { "PRESSED" } else { "clear" }, if s.device.estop { RED } else { GREY });
+        chip(
+            ui,
+            "DRIVES",
+            if s.device.enabled { "ON" } else { "OFF" },
+            if s.device.enabled { GREEN } else { GREY },
+        );
+        chip(
+            ui,
+            "E-STOP",
+            if s.device.estop { "PRESSED" } else { "clear" },
+            if s.device.estop { RED } else { GREY },
+        );
         chip(ui, "MODE", if s.mode == Mode::Tip { "TIP" } else { "SEGMENT" }, Color32::WHITE);
         chip(ui, "SEGMENT", &s.segment.name().to_uppercase(), Color32::WHITE);
         let (dm, dc) = if s.deadman {
@@ -120,8 +159,18 @@ fn status_strip(ui: &mut egui::Ui, s: &Snapshot) {
         };
         chip(ui, "DEADMAN", dm, dc);
         let limited = s.device.limited.iter().any(|&l| l);
-        chip(ui, "LIMITS", if limited { "AT LIMIT" } else { "ok" }, if limited { AMBER } else { GREY });
-        chip(ui, "SINGULAR", if s.singular { "YES" } else { "no" }, if s.singular { AMBER } else { GREY });
+        chip(
+            ui,
+            "LIMITS",
+            if limited { "AT LIMIT" } else { "ok" },
+            if limited { AMBER } else { GREY },
+        );
+        chip(
+            ui,
+            "SINGULAR",
+            if s.singular { "YES" } else { "no" },
+            if s.singular { AMBER } else { GREY },
+        );
         let (ik, ic) = match (s.mode, s.ik_status, s.out_of_reach) {
             (Mode::Segment, _, _) => ("-", GREY),
             (_, _, true) => ("OUT OF REACH", AMBER),
@@ -142,7 +191,11 @@ impl ConsoleApp {
         let mut scene = Scene::default();
         scene.grid(-18.0);
         // rigid shaft behind the base
-        scene.line(nalgebra::Point3::new(0.0, 0.0, -25.0), nalgebra::Point3::origin(), [0.5, 0.5, 0.55, 1.0]);
+        scene.line(
+            nalgebra::Point3::new(0.0, 0.0, -25.0),
+            nalgebra::Point3::origin(),
+            [0.5, 0.5, 0.55, 1.0],
+        );
         let radius = |sec: Section| match sec {
             Section::Proximal => self.robot.proximal.diameter_mm() / 2.0,
             Section::Distal => self.robot.distal.diameter_mm() / 2.0,
@@ -159,10 +212,15 @@ impl ConsoleApp {
             scene.axes(&f.base_from_tip, 6.0);
             scene.frustum(&f.base_from_tip, 70f64.to_radians(), 10.0);
         }
-        if self.show_ghost {
-            if let Some(m) = s.device.measured {
-                scene.tube(&self.robot.backbone(&m, 0.8), |sec| radius(sec) * 1.12, |_| scene::GHOST_COLOR, true);
-            }
+        if self.show_ghost
+            && let Some(m) = s.device.measured
+        {
+            scene.tube(
+                &self.robot.backbone(&m, 0.8),
+                |sec| radius(sec) * 1.12,
+                |_| scene::GHOST_COLOR,
+                true,
+            );
         }
         if let Some(t) = s.target_in_base {
             scene.marker(t, 2.5, [1.0, 0.3, 0.9, 1.0]);
@@ -188,14 +246,33 @@ impl ConsoleApp {
         }
         if !self.has_3d {
             ui.painter().rect_filled(rect, 0.0, Color32::from_rgb(18, 20, 26));
-            ui.painter().text(rect.center(), egui::Align2::CENTER_CENTER, "3D view needs the wgpu renderer", egui::FontId::proportional(16.0), GREY);
+            ui.painter().text(
+                rect.center(),
+                egui::Align2::CENTER_CENTER,
+                "3D view needs the wgpu renderer",
+                egui::FontId::proportional(16.0),
+                GREY,
+            );
             return;
         }
         let ppp = ui.ctx().pixels_per_point();
-        let size = ((rect.width() * ppp).round().max(1.0) as u32, (rect.height() * ppp).round().max(1.0) as u32);
-        let cb = SceneCallback { scene: self.scene(s), camera: self.camera, size };
+        let size = (
+            (rect.width() * ppp).round().max(1.0) as u32,
+            (rect.height() * ppp).round().max(1.0) as u32,
+        );
+        let cb = SceneCallback {
+            scene: self.scene(s),
+            camera: self.camera,
+            size,
+        };
         ui.painter().add(egui_wgpu::Callback::new_paint_callback(rect, cb));
-        ui.painter().text(rect.left_bottom() + egui::vec2(8.0, -8.0), egui::Align2::LEFT_BOTTOM, "grid 5 mm · drag: orbit · right-drag: pan · wheel: zoom", egui::FontId::proportional(12.0), GREY);
+        ui.painter().text(
+            rect.left_bottom() + egui::vec2(8.0, -8.0),
+            egui::Align2::LEFT_BOTTOM,
+            "grid 5 mm · drag: orbit · right-drag: pan · wheel: zoom",
+            egui::FontId::proportional(12.0),
+            GREY,
+        );
     }
 }
 
@@ -206,7 +283,14 @@ struct SceneCallback {
 }
 
 impl egui_wgpu::CallbackTrait for SceneCallback {
-    fn prepare(&self, device: &wgpu::Device, queue: &wgpu::Queue, _sd: &egui_wgpu::ScreenDescriptor, encoder: &mut wgpu::CommandEncoder, res: &mut egui_wgpu::CallbackResources) -> Vec<wgpu::CommandBuffer> {
+    fn prepare(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        _sd: &egui_wgpu::ScreenDescriptor,
+        encoder: &mut wgpu::CommandEncoder,
+        res: &mut egui_wgpu::CallbackResources,
+    ) -> Vec<wgpu::CommandBuffer> {
         if let Some(r) = res.get_mut::<SceneRenderer>() {
             r.render(device, queue, encoder, &self.scene, &self.camera, self.size);
         }
@@ -235,9 +319,6 @@ impl eframe::App for ConsoleApp {
         let began = Instant::now();
         self.ui_inner(ui);
         let ms = began.elapsed().as_secs_f64() * 1e3;
-        if std::env::var_os("DISSECTOR_FPS").is_some() && self.frames.len() % 60 == 0 {
-            eprintln!("fps {:.1}", self.fps());
-        }
         self.ui_ms = 0.9 * self.ui_ms + 0.1 * ms;
     }
 }
@@ -245,20 +326,7 @@ impl eframe::App for ConsoleApp {
 impl ConsoleApp {
     fn ui_inner(&mut self, ui: &mut egui::Ui) {
         self.frames.push_back(Instant::now());
-        if std::env::var_os("DISSECTOR_BLANK2").is_some() {
-            if let Some(s) = self.control.latest() {
-                self.last = Some(s);
-            }
-            self.keys(ui);
-        }
-        if std::env::var_os("DISSECTOR_BLANK").is_some() {
-            while self.frames.len() > 120 {
-                self.frames.pop_front();
-            }
-            ui.label(format!("blank {:.1} fps", self.fps()));
-            ui.ctx().request_repaint();
-            return;
-        }
+
         while self.frames.len() > 120 {
             self.frames.pop_front();
         }
@@ -271,11 +339,8 @@ impl ConsoleApp {
             ui.ctx().request_repaint();
             return;
         };
-        let skip = std::env::var("DISSECTOR_SKIP").unwrap_or_default();
-        if !skip.contains("status") {
-            egui::Panel::top("status").frame(bare()).show(ui, |ui| status_strip(ui, &s));
-        }
-        if !skip.contains("log") { egui::Panel::bottom("log").frame(bare()).default_size(110.0).show(ui, |ui| {
+        egui::Panel::top("status").frame(bare()).show(ui, |ui| status_strip(ui, &s));
+        egui::Panel::bottom("log").frame(bare()).default_size(110.0).show(ui, |ui| {
             egui::ScrollArea::vertical().stick_to_bottom(true).show(ui, |ui| {
                 for l in s.log.iter().rev().take(40).rev() {
                     let c = match l.severity {
@@ -283,13 +348,18 @@ impl ConsoleApp {
                         Severity::Warning => AMBER,
                         Severity::Error => RED,
                     };
-                    ui.label(RichText::new(format!("{:>8.2} s  {}", l.t_us as f64 * 1e-6, l.text)).color(c).monospace());
+                    ui.label(
+                        RichText::new(format!("{:>8.2} s  {}", l.t_us as f64 * 1e-6, l.text))
+                            .color(c)
+                            .monospace(),
+                    );
                 }
             });
-        }); }
-        if !skip.contains("controls") {
-            egui::Panel::right("controls").frame(bare()).default_size(330.0).show(ui, |ui| self.controls(ui, &s));
-        }
+        });
+        egui::Panel::right("controls")
+            .frame(bare())
+            .default_size(330.0)
+            .show(ui, |ui| self.controls(ui, &s));
         egui::CentralPanel::default().frame(bare()).show(ui, |ui| {
             let w = ui.available_width();
             let h = ui.available_height();
@@ -299,8 +369,19 @@ impl ConsoleApp {
                 // an outline, not a fill: on a software rasteriser every
                 // large fill costs milliseconds (the video itself comes with
                 // its own issue)
-                ui.painter().rect_stroke(video, 4.0, egui::Stroke::new(1.0, Color32::from_rgb(90, 40, 45)), egui::StrokeKind::Inside);
-                ui.painter().text(video.center(), egui::Align2::CENTER_CENTER, "Endoscope video: no camera connected", egui::FontId::proportional(18.0), GREY);
+                ui.painter().rect_stroke(
+                    video,
+                    4.0,
+                    egui::Stroke::new(1.0, Color32::from_rgb(90, 40, 45)),
+                    egui::StrokeKind::Inside,
+                );
+                ui.painter().text(
+                    video.center(),
+                    egui::Align2::CENTER_CENTER,
+                    "Endoscope video: no camera connected",
+                    egui::FontId::proportional(18.0),
+                    GREY,
+                );
                 ui.vertical(|ui| self.view_3d(ui, &s));
             });
         });
@@ -339,7 +420,9 @@ impl ConsoleApp {
         }
         ui.checkbox(&mut self.show_ghost, "Measured shape (ghost)");
         ui.add_space(6.0);
-        let estop = egui::Button::new(RichText::new("E-STOP").size(26.0).strong().color(Color32::WHITE)).fill(RED).min_size(egui::vec2(300.0, 56.0));
+        let estop = egui::Button::new(RichText::new("E-STOP  (Esc)").size(26.0).strong().color(Color32::WHITE))
+            .fill(RED)
+            .min_size(egui::vec2(300.0, 56.0));
         if ui.add(estop).clicked() {
             self.control.send(Intent::EStop);
         }
@@ -354,44 +437,73 @@ impl ConsoleApp {
                 self.control.send(Intent::Disable);
             }
         });
-        ui.label(RichText::new("Keys: Space deadman · arrows stick · PgUp/PgDn advance/retract · Tab segment · M mode · Shift clutch · Esc e-stop").size(11.0).color(GREY));
+        let hold = ui.add(
+            egui::Button::new(RichText::new("Hold to move (deadman)").size(16.0))
+                .min_size(egui::vec2(300.0, 34.0))
+                .sense(egui::Sense::click_and_drag()),
+        );
+        self.deadman_button = hold.is_pointer_button_down_on();
+        ui.label(
+            RichText::new(
+                "Keys: Space deadman · arrows stick · PgUp/PgDn advance/retract · Tab segment · M mode · Shift clutch · Esc e-stop",
+            )
+            .size(11.0)
+            .color(GREY),
+        );
         ui.separator();
         let st = &s.stats;
-        ui.label(format!("Control loop {:.0} Hz (period {:.0} µs), jitter p99 {:.0} µs", st.rate_hz, st.period_us, st.jitter_p99_us));
-        ui.label(format!("Overruns {} · late wake-ups {} · work p99 {:.0} µs", st.overruns, st.late_ticks, st.work_p99_us));
-        ui.label(format!("Input to command p99 {:.0} µs · screen {:.0} fps (UI {:.1} ms)", st.latency_p99_us, self.fps(), self.ui_ms));
+        ui.label(format!(
+            "Control loop {:.0} Hz (period {:.0} µs), jitter p99 {:.0} µs",
+            st.rate_hz, st.period_us, st.jitter_p99_us
+        ));
+        ui.label(format!(
+            "Overruns {} · late wake-ups {} · work p99 {:.0} µs",
+            st.overruns, st.late_ticks, st.work_p99_us
+        ));
+        ui.label(format!(
+            "Input to command p99 {:.0} µs · screen {:.0} fps (UI {:.1} ms)",
+            st.latency_p99_us,
+            self.fps(),
+            self.ui_ms
+        ));
         if let Some(u) = &s.device.unit {
-            ui.label(format!("Unit {} · firmware {}.{}.{}", u.serial, u.firmware[0], u.firmware[1], u.firmware[2]));
+            ui.label(format!(
+                "Unit {} · firmware {}.{}.{}",
+                u.serial, u.firmware[0], u.firmware[1], u.firmware[2]
+            ));
         }
         if let Some(c) = s.device.commanded {
             let p = self.robot.forward(&c).tip_in_base();
             ui.label(format!("Tip ({:.1}, {:.1}, {:.1}) mm", p.x, p.y, p.z));
         }
         ui.separator();
-        if std::env::var_os("DISSECTOR_NO_PLOTS").is_none() {
-            self.plots(ui, s);
-        }
+        self.plots(ui, s);
     }
 
     fn plots(&self, ui: &mut egui::Ui, s: &Snapshot) {
         use egui_plot::{Legend, Line, Plot, PlotPoints};
         let names = ["q_p mm", "d_p mm", "φ_p rad", "q_d mm", "d_d mm", "φ_d rad"];
         let plot_for = |ui: &mut egui::Ui, id: &str, idx: [usize; 3]| {
-            Plot::new(id).height(110.0).legend(Legend::default()).allow_scroll(false).show_background(false).show(ui, |p| {
-                for &i in &idx {
-                    // the last 10 s, every other sample: enough for the eye,
-                    // cheap to tessellate on a software renderer
-                    let recent = s.history.iter().rev().take(1000).step_by(2).rev();
-                    let cmd: PlotPoints = recent.clone().map(|(t, c, _)| [*t, c.to_vector()[i]]).collect();
-                    let meas: PlotPoints = recent.filter_map(|(t, _, m)| m.map(|m| [*t, m.to_vector()[i]])).collect();
-                    p.line(Line::new(format!("{} cmd", names[i]), cmd).width(1.5));
-                    p.line(Line::new(format!("{} meas", names[i]), meas).width(1.0));
-                }
-            });
+            Plot::new(id)
+                .height(110.0)
+                .legend(Legend::default())
+                .allow_scroll(false)
+                .show_background(false)
+                .show(ui, |p| {
+                    for &i in &idx {
+                        // the last 10 s, every other sample: enough for the eye,
+                        // cheap to tessellate on a software renderer
+                        let recent = s.history.iter().rev().take(1000).step_by(2).rev();
+                        let cmd: PlotPoints = recent.clone().map(|(t, c, _)| [*t, c.to_vector()[i]]).collect();
+                        let meas: PlotPoints = recent.filter_map(|(t, _, m)| m.map(|m| [*t, m.to_vector()[i]])).collect();
+                        p.line(Line::new(format!("{} cmd", names[i]), cmd).width(1.5));
+                        p.line(Line::new(format!("{} meas", names[i]), meas).width(1.0));
+                    }
+                });
         };
-        ui.label("Proximal: commanded (thick) vs measured (thin)");
+        ui.label("Proximal joints: commanded (thick) vs measured (thin)");
         plot_for(ui, "prox", [0, 1, 2]);
-        ui.label("Distal");
+        ui.label("Distal joints");
         plot_for(ui, "dist", [3, 4, 5]);
     }
 }
@@ -405,17 +517,26 @@ pub fn run(opts: Options) -> ExitCode {
     let pollers: Vec<Box<dyn control::InputPoller>> = crate::input::gamepad_poller().into_iter().collect();
     let handle = control::spawn(controller, pollers, start);
     let native = eframe::NativeOptions {
-        viewport: egui::ViewportBuilder::default().with_title("dissector-console — demo (simulated unit)").with_inner_size([1280.0, 800.0]),
+        viewport: egui::ViewportBuilder::default()
+            .with_title("dissector-console — demo (simulated unit)")
+            .with_inner_size([1280.0, 800.0]),
         renderer: eframe::Renderer::Wgpu,
         // Frames as fast as they come: the screen shows live state, and a
         // software rasteriser without a vertical blank waits long on vsync.
         wgpu_options: egui_wgpu::WgpuConfiguration {
-            surface: egui_wgpu::SurfaceConfig { present_mode: wgpu::PresentMode::AutoNoVsync, ..egui_wgpu::SurfaceConfig::LOW_LATENCY },
+            surface: egui_wgpu::SurfaceConfig {
+                present_mode: wgpu::PresentMode::AutoNoVsync,
+                ..egui_wgpu::SurfaceConfig::LOW_LATENCY
+            },
             ..egui_wgpu::WgpuConfiguration::default()
         },
         ..eframe::NativeOptions::default()
     };
-    let result = eframe::run_native("dissector-console", native, Box::new(move |cc| Ok(Box::new(ConsoleApp::new(handle, robot, cc.wgpu_render_state.as_ref())))));
+    let result = eframe::run_native(
+        "dissector-console",
+        native,
+        Box::new(move |cc| Ok(Box::new(ConsoleApp::new(Box::new(handle), robot, cc.wgpu_render_state.as_ref())))),
+    );
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

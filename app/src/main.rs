@@ -7,7 +7,6 @@ use std::process::ExitCode;
 
 use dissector_console::{demo, gui, joystick_cmd, kin, sim_cmd};
 
-
 #[derive(Debug, Parser)]
 #[command(
     name = "dissector-console",

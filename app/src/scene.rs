@@ -48,7 +48,13 @@ pub struct OrbitCamera {
 
 impl Default for OrbitCamera {
     fn default() -> Self {
-        Self { target: Point3::new(0.0, 0.0, 28.0), yaw: 0.35, pitch: 0.35, distance_mm: 150.0, fov_y_rad: 40f64.to_radians() }
+        Self {
+            target: Point3::new(0.0, 0.0, 28.0),
+            yaw: 0.35,
+            pitch: 0.35,
+            distance_mm: 150.0,
+            fov_y_rad: 40f64.to_radians(),
+        }
     }
 }
 
@@ -57,7 +63,11 @@ impl OrbitCamera {
     #[must_use]
     pub fn eye(&self) -> Point3<f64> {
         // spherical about the target, up = +x
-        let dir = Vector3::new(self.pitch.sin(), self.yaw.cos() * self.pitch.cos(), self.yaw.sin() * self.pitch.cos());
+        let dir = Vector3::new(
+            self.pitch.sin(),
+            self.yaw.cos() * self.pitch.cos(),
+            self.yaw.sin() * self.pitch.cos(),
+        );
         self.target + dir * self.distance_mm
     }
 
@@ -114,7 +124,13 @@ pub const GHOST_COLOR: [f32; 4] = [0.35, 0.75, 1.0, 0.35];
 
 impl Scene {
     /// A tube swept along a backbone, at each section's outer radius.
-    pub fn tube(&mut self, backbone: &[BackbonePoint], radius_mm: impl Fn(Section) -> f64, color: impl Fn(Section) -> [f32; 4], translucent: bool) {
+    pub fn tube(
+        &mut self,
+        backbone: &[BackbonePoint],
+        radius_mm: impl Fn(Section) -> f64,
+        color: impl Fn(Section) -> [f32; 4],
+        translucent: bool,
+    ) {
         const SIDES: usize = 16;
         let out = if translucent { &mut self.translucent } else { &mut self.opaque };
         for w in backbone.windows(2) {
@@ -134,15 +150,27 @@ impl Scene {
                 let (pb0, nb0) = ring(b, k);
                 let (pb1, nb1) = ring(b, k + 1);
                 for (p, n) in [(pa0, na0), (pb0, nb0), (pb1, nb1), (pa0, na0), (pb1, nb1), (pa1, na1)] {
-                    out.push(Vertex { position: v3(&p), normal: v3(&n), color: c });
+                    out.push(Vertex {
+                        position: v3(&p),
+                        normal: v3(&n),
+                        color: c,
+                    });
                 }
             }
         }
     }
 
     pub fn line(&mut self, a: Point3<f64>, b: Point3<f64>, color: [f32; 4]) {
-        self.lines.push(Vertex { position: v3(&a.coords), normal: [0.0; 3], color });
-        self.lines.push(Vertex { position: v3(&b.coords), normal: [0.0; 3], color });
+        self.lines.push(Vertex {
+            position: v3(&a.coords),
+            normal: [0.0; 3],
+            color,
+        });
+        self.lines.push(Vertex {
+            position: v3(&b.coords),
+            normal: [0.0; 3],
+            color,
+        });
     }
 
     /// A millimetre grid in the plane x = `x_mm` (below the tube), 5 mm apart.
@@ -151,18 +179,30 @@ impl Scene {
         let c10 = [0.38, 0.40, 0.44, 1.0];
         for k in -8..=8 {
             let y = f64::from(k) * 5.0;
-            self.line(Point3::new(x_mm, y, -20.0), Point3::new(x_mm, y, 80.0), if k % 2 == 0 { c10 } else { c });
+            self.line(
+                Point3::new(x_mm, y, -20.0),
+                Point3::new(x_mm, y, 80.0),
+                if k % 2 == 0 { c10 } else { c },
+            );
         }
         for k in -4..=16 {
             let z = f64::from(k) * 5.0;
-            self.line(Point3::new(x_mm, -40.0, z), Point3::new(x_mm, 40.0, z), if k % 2 == 0 { c10 } else { c });
+            self.line(
+                Point3::new(x_mm, -40.0, z),
+                Point3::new(x_mm, 40.0, z),
+                if k % 2 == 0 { c10 } else { c },
+            );
         }
     }
 
     /// A frame's axes: x red, y green, z blue.
     pub fn axes(&mut self, frame: &Isometry3<f64>, len_mm: f64) {
         let o = Point3::from(frame.translation.vector);
-        for (axis, color) in [(Vector3::x(), [1.0, 0.3, 0.3, 1.0]), (Vector3::y(), [0.3, 1.0, 0.3, 1.0]), (Vector3::z(), [0.4, 0.6, 1.0, 1.0])] {
+        for (axis, color) in [
+            (Vector3::x(), [1.0, 0.3, 0.3, 1.0]),
+            (Vector3::y(), [0.3, 1.0, 0.3, 1.0]),
+            (Vector3::z(), [0.4, 0.6, 1.0, 1.0]),
+        ] {
             self.line(o, o + frame.rotation * axis * len_mm, color);
         }
     }
@@ -172,8 +212,10 @@ impl Scene {
         let o = Point3::from(frame.translation.vector);
         let h = (fov_rad / 2.0).tan() * depth_mm;
         let c = [0.9, 0.9, 0.5, 1.0];
-        let corners: Vec<Point3<f64>> =
-            [(1.0, 1.0), (1.0, -1.0), (-1.0, -1.0), (-1.0, 1.0)].iter().map(|&(a, b)| o + frame.rotation * Vector3::new(a * h, b * h, depth_mm)).collect();
+        let corners: Vec<Point3<f64>> = [(1.0, 1.0), (1.0, -1.0), (-1.0, -1.0), (-1.0, 1.0)]
+            .iter()
+            .map(|&(a, b)| o + frame.rotation * Vector3::new(a * h, b * h, depth_mm))
+            .collect();
         for k in 0..4 {
             self.line(o, corners[k], c);
             self.line(corners[k], corners[(k + 1) % 4], c);
@@ -225,10 +267,22 @@ struct Blit {
 pub fn sample_count(adapter: &wgpu::Adapter) -> u32 {
     let f = adapter.get_texture_format_features(COLOR_FORMAT).flags;
     let d = adapter.get_texture_format_features(DEPTH_FORMAT).flags;
-    if f.sample_count_supported(SAMPLES) && d.sample_count_supported(SAMPLES) { SAMPLES } else { 1 }
+    if f.sample_count_supported(SAMPLES) && d.sample_count_supported(SAMPLES) {
+        SAMPLES
+    } else {
+        1
+    }
 }
 
-fn pipeline(device: &wgpu::Device, layout: &wgpu::PipelineLayout, module: &wgpu::ShaderModule, topology: wgpu::PrimitiveTopology, depth_write: bool, samples: u32, label: &str) -> wgpu::RenderPipeline {
+fn pipeline(
+    device: &wgpu::Device,
+    layout: &wgpu::PipelineLayout,
+    module: &wgpu::ShaderModule,
+    topology: wgpu::PrimitiveTopology,
+    depth_write: bool,
+    samples: u32,
+    label: &str,
+) -> wgpu::RenderPipeline {
     device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
         label: Some(label),
         layout: Some(layout),
@@ -242,7 +296,11 @@ fn pipeline(device: &wgpu::Device, layout: &wgpu::PipelineLayout, module: &wgpu:
             })],
             compilation_options: wgpu::PipelineCompilationOptions::default(),
         },
-        primitive: wgpu::PrimitiveState { topology, cull_mode: None, ..wgpu::PrimitiveState::default() },
+        primitive: wgpu::PrimitiveState {
+            topology,
+            cull_mode: None,
+            ..wgpu::PrimitiveState::default()
+        },
         depth_stencil: Some(wgpu::DepthStencilState {
             format: DEPTH_FORMAT,
             depth_write_enabled: Some(depth_write),
@@ -250,11 +308,19 @@ fn pipeline(device: &wgpu::Device, layout: &wgpu::PipelineLayout, module: &wgpu:
             stencil: wgpu::StencilState::default(),
             bias: wgpu::DepthBiasState::default(),
         }),
-        multisample: wgpu::MultisampleState { count: samples, mask: !0, alpha_to_coverage_enabled: false },
+        multisample: wgpu::MultisampleState {
+            count: samples,
+            mask: !0,
+            alpha_to_coverage_enabled: false,
+        },
         fragment: Some(wgpu::FragmentState {
             module,
             entry_point: Some("fs_main"),
-            targets: &[Some(wgpu::ColorTargetState { format: COLOR_FORMAT, blend: Some(wgpu::BlendState::ALPHA_BLENDING), write_mask: wgpu::ColorWrites::ALL })],
+            targets: &[Some(wgpu::ColorTargetState {
+                format: COLOR_FORMAT,
+                blend: Some(wgpu::BlendState::ALPHA_BLENDING),
+                write_mask: wgpu::ColorWrites::ALL,
+            })],
             compilation_options: wgpu::PipelineCompilationOptions::default(),
         }),
         multiview_mask: None,
@@ -268,17 +334,28 @@ impl SceneRenderer {
     /// pass of that format (egui's).
     #[must_use]
     pub fn new(device: &wgpu::Device, samples: u32, blit_format: Option<wgpu::TextureFormat>) -> Self {
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor { label: Some("scene.wgsl"), source: wgpu::ShaderSource::Wgsl(SCENE_WGSL.into()) });
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("scene.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(SCENE_WGSL.into()),
+        });
         let bgl = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("scene uniforms"),
             entries: &[wgpu::BindGroupLayoutEntry {
                 binding: 0,
                 visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
-                ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Uniform, has_dynamic_offset: false, min_binding_size: None },
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
                 count: None,
             }],
         });
-        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor { label: Some("scene"), bind_group_layouts: &[Some(&bgl)], immediate_size: 0 });
+        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("scene"),
+            bind_group_layouts: &[Some(&bgl)],
+            immediate_size: 0,
+        });
         let uniforms = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("scene uniforms"),
             size: std::mem::size_of::<Uniforms>() as u64,
@@ -288,46 +365,108 @@ impl SceneRenderer {
         let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("scene uniforms"),
             layout: &bgl,
-            entries: &[wgpu::BindGroupEntry { binding: 0, resource: uniforms.as_entire_binding() }],
+            entries: &[wgpu::BindGroupEntry {
+                binding: 0,
+                resource: uniforms.as_entire_binding(),
+            }],
         });
         let blit = blit_format.map(|format| {
-            let module = device.create_shader_module(wgpu::ShaderModuleDescriptor { label: Some("blit.wgsl"), source: wgpu::ShaderSource::Wgsl(BLIT_WGSL.into()) });
+            let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some("blit.wgsl"),
+                source: wgpu::ShaderSource::Wgsl(BLIT_WGSL.into()),
+            });
             let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
                 label: Some("blit"),
                 entries: &[
                     wgpu::BindGroupLayoutEntry {
                         binding: 0,
                         visibility: wgpu::ShaderStages::FRAGMENT,
-                        ty: wgpu::BindingType::Texture { sample_type: wgpu::TextureSampleType::Float { filterable: true }, view_dimension: wgpu::TextureViewDimension::D2, multisampled: false },
+                        ty: wgpu::BindingType::Texture {
+                            sample_type: wgpu::TextureSampleType::Float { filterable: true },
+                            view_dimension: wgpu::TextureViewDimension::D2,
+                            multisampled: false,
+                        },
                         count: None,
                     },
-                    wgpu::BindGroupLayoutEntry { binding: 1, visibility: wgpu::ShaderStages::FRAGMENT, ty: wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Filtering), count: None },
+                    wgpu::BindGroupLayoutEntry {
+                        binding: 1,
+                        visibility: wgpu::ShaderStages::FRAGMENT,
+                        ty: wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Filtering),
+                        count: None,
+                    },
                 ],
             });
-            let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor { label: Some("blit"), bind_group_layouts: &[Some(&layout)], immediate_size: 0 });
+            let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some("blit"),
+                bind_group_layouts: &[Some(&layout)],
+                immediate_size: 0,
+            });
             let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
                 label: Some("blit"),
                 layout: Some(&pl),
-                vertex: wgpu::VertexState { module: &module, entry_point: Some("vs_main"), buffers: &[], compilation_options: wgpu::PipelineCompilationOptions::default() },
+                vertex: wgpu::VertexState {
+                    module: &module,
+                    entry_point: Some("vs_main"),
+                    buffers: &[],
+                    compilation_options: wgpu::PipelineCompilationOptions::default(),
+                },
                 primitive: wgpu::PrimitiveState::default(),
                 depth_stencil: None,
                 multisample: wgpu::MultisampleState::default(),
                 fragment: Some(wgpu::FragmentState {
                     module: &module,
                     entry_point: Some("fs_main"),
-                    targets: &[Some(wgpu::ColorTargetState { format, blend: None, write_mask: wgpu::ColorWrites::ALL })],
+                    targets: &[Some(wgpu::ColorTargetState {
+                        format,
+                        blend: None,
+                        write_mask: wgpu::ColorWrites::ALL,
+                    })],
                     compilation_options: wgpu::PipelineCompilationOptions::default(),
                 }),
                 multiview_mask: None,
                 cache: None,
             });
-            let sampler = device.create_sampler(&wgpu::SamplerDescriptor { label: Some("blit"), mag_filter: wgpu::FilterMode::Linear, min_filter: wgpu::FilterMode::Linear, ..wgpu::SamplerDescriptor::default() });
-            Blit { pipeline, layout, sampler, bind_group: None }
+            let sampler = device.create_sampler(&wgpu::SamplerDescriptor {
+                label: Some("blit"),
+                mag_filter: wgpu::FilterMode::Linear,
+                min_filter: wgpu::FilterMode::Linear,
+                ..wgpu::SamplerDescriptor::default()
+            });
+            Blit {
+                pipeline,
+                layout,
+                sampler,
+                bind_group: None,
+            }
         });
         Self {
-            opaque: pipeline(device, &layout, &module, wgpu::PrimitiveTopology::TriangleList, true, samples, "scene opaque"),
-            translucent: pipeline(device, &layout, &module, wgpu::PrimitiveTopology::TriangleList, false, samples, "scene translucent"),
-            lines: pipeline(device, &layout, &module, wgpu::PrimitiveTopology::LineList, true, samples, "scene lines"),
+            opaque: pipeline(
+                device,
+                &layout,
+                &module,
+                wgpu::PrimitiveTopology::TriangleList,
+                true,
+                samples,
+                "scene opaque",
+            ),
+            translucent: pipeline(
+                device,
+                &layout,
+                &module,
+                wgpu::PrimitiveTopology::TriangleList,
+                false,
+                samples,
+                "scene translucent",
+            ),
+            lines: pipeline(
+                device,
+                &layout,
+                &module,
+                wgpu::PrimitiveTopology::LineList,
+                true,
+                samples,
+                "scene lines",
+            ),
             samples,
             uniforms,
             bind_group,
@@ -342,19 +481,46 @@ impl SceneRenderer {
         if self.targets.as_ref().is_some_and(|t| t.size == size) {
             return;
         }
-        let extent = wgpu::Extent3d { width: size.0.max(1), height: size.1.max(1), depth_or_array_layers: 1 };
+        let extent = wgpu::Extent3d {
+            width: size.0.max(1),
+            height: size.1.max(1),
+            depth_or_array_layers: 1,
+        };
         let tex = |label, format, samples, usage| {
-            device.create_texture(&wgpu::TextureDescriptor { label: Some(label), size: extent, mip_level_count: 1, sample_count: samples, dimension: wgpu::TextureDimension::D2, format, usage, view_formats: &[] })
+            device.create_texture(&wgpu::TextureDescriptor {
+                label: Some(label),
+                size: extent,
+                mip_level_count: 1,
+                sample_count: samples,
+                dimension: wgpu::TextureDimension::D2,
+                format,
+                usage,
+                view_formats: &[],
+            })
         };
         let msaa = (self.samples > 1).then(|| tex("scene msaa", COLOR_FORMAT, self.samples, wgpu::TextureUsages::RENDER_ATTACHMENT));
-        let resolved = tex("scene image", COLOR_FORMAT, 1, wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_SRC);
+        let resolved = tex(
+            "scene image",
+            COLOR_FORMAT,
+            1,
+            wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_SRC,
+        );
         let depth = tex("scene depth", DEPTH_FORMAT, self.samples, wgpu::TextureUsages::RENDER_ATTACHMENT);
         let resolved_view = resolved.create_view(&wgpu::TextureViewDescriptor::default());
         if let Some(b) = &mut self.blit {
             b.bind_group = Some(device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("blit"),
                 layout: &b.layout,
-                entries: &[wgpu::BindGroupEntry { binding: 0, resource: wgpu::BindingResource::TextureView(&resolved_view) }, wgpu::BindGroupEntry { binding: 1, resource: wgpu::BindingResource::Sampler(&b.sampler) }],
+                entries: &[
+                    wgpu::BindGroupEntry {
+                        binding: 0,
+                        resource: wgpu::BindingResource::TextureView(&resolved_view),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 1,
+                        resource: wgpu::BindingResource::Sampler(&b.sampler),
+                    },
+                ],
             }));
         }
         self.targets = Some(Targets {
@@ -367,20 +533,40 @@ impl SceneRenderer {
     }
 
     /// Renders `scene` seen by `camera` into the offscreen image of `size`.
-    pub fn render(&mut self, device: &wgpu::Device, queue: &wgpu::Queue, encoder: &mut wgpu::CommandEncoder, scene: &Scene, camera: &OrbitCamera, size: (u32, u32)) {
+    pub fn render(
+        &mut self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        encoder: &mut wgpu::CommandEncoder,
+        scene: &Scene,
+        camera: &OrbitCamera,
+        size: (u32, u32),
+    ) {
         self.ensure_targets(device, size);
         let aspect = f64::from(size.0.max(1)) / f64::from(size.1.max(1));
         let m = camera.clip_from_base(aspect);
         let view_proj: [[f32; 4]; 4] = std::array::from_fn(|c| std::array::from_fn(|r| m[(r, c)] as f32));
         let eye = camera.eye();
         let l = (eye - camera.target).normalize() + Vector3::new(0.6, 0.0, 0.0);
-        queue.write_buffer(&self.uniforms, 0, bytemuck::bytes_of(&Uniforms { view_proj, light_dir: [l.x as f32, l.y as f32, l.z as f32, 0.0] }));
+        queue.write_buffer(
+            &self.uniforms,
+            0,
+            bytemuck::bytes_of(&Uniforms {
+                view_proj,
+                light_dir: [l.x as f32, l.y as f32, l.z as f32, 0.0],
+            }),
+        );
         let all: Vec<Vertex> = scene.opaque.iter().chain(&scene.translucent).chain(&scene.lines).copied().collect();
         let bytes = bytemuck::cast_slice::<Vertex, u8>(&all);
         let need = (bytes.len() as u64).max(64);
         if self.vertices.as_ref().is_none_or(|(_, cap)| *cap < need) {
             let cap = need.next_power_of_two();
-            let buf = device.create_buffer(&wgpu::BufferDescriptor { label: Some("scene vertices"), size: cap, usage: wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
+            let buf = device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("scene vertices"),
+                size: cap,
+                usage: wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
             self.vertices = Some((buf, cap));
         }
         let (vb, _) = self.vertices.as_ref().expect("just made");
@@ -396,13 +582,25 @@ impl SceneRenderer {
                 depth_slice: None,
                 resolve_target: t.msaa.as_ref().map(|_| &t.resolved_view),
                 ops: wgpu::Operations {
-                    load: wgpu::LoadOp::Clear(wgpu::Color { r: BACKGROUND[0], g: BACKGROUND[1], b: BACKGROUND[2], a: BACKGROUND[3] }),
-                    store: if t.msaa.is_some() { wgpu::StoreOp::Discard } else { wgpu::StoreOp::Store },
+                    load: wgpu::LoadOp::Clear(wgpu::Color {
+                        r: BACKGROUND[0],
+                        g: BACKGROUND[1],
+                        b: BACKGROUND[2],
+                        a: BACKGROUND[3],
+                    }),
+                    store: if t.msaa.is_some() {
+                        wgpu::StoreOp::Discard
+                    } else {
+                        wgpu::StoreOp::Store
+                    },
                 },
             })],
             depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
                 view: &t.depth,
-                depth_ops: Some(wgpu::Operations { load: wgpu::LoadOp::Clear(1.0), store: wgpu::StoreOp::Discard }),
+                depth_ops: Some(wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(1.0),
+                    store: wgpu::StoreOp::Discard,
+                }),
                 stencil_ops: None,
             }),
             timestamp_writes: None,
@@ -434,7 +632,12 @@ impl SceneRenderer {
 
     /// Copies the image into a render pass whose viewport is the view's rect.
     pub fn blit(&self, pass: &mut wgpu::RenderPass<'static>) {
-        if let Some(Blit { pipeline, bind_group: Some(bg), .. }) = &self.blit {
+        if let Some(Blit {
+            pipeline,
+            bind_group: Some(bg),
+            ..
+        }) = &self.blit
+        {
             pass.set_pipeline(pipeline);
             pass.set_bind_group(0, bg, &[]);
             pass.draw(0..3, 0..1);
@@ -450,12 +653,33 @@ impl SceneRenderer {
 pub fn read_rgba(device: &wgpu::Device, queue: &wgpu::Queue, texture: &wgpu::Texture) -> Result<(u32, u32, Vec<u8>), String> {
     let (w, h) = (texture.width(), texture.height());
     let row = (w * 4).div_ceil(256) * 256;
-    let buf = device.create_buffer(&wgpu::BufferDescriptor { label: Some("readback"), size: u64::from(row * h), usage: wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ, mapped_at_creation: false });
+    let buf = device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("readback"),
+        size: u64::from(row * h),
+        usage: wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ,
+        mapped_at_creation: false,
+    });
     let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
     enc.copy_texture_to_buffer(
-        wgpu::TexelCopyTextureInfo { texture, mip_level: 0, origin: wgpu::Origin3d::ZERO, aspect: wgpu::TextureAspect::All },
-        wgpu::TexelCopyBufferInfo { buffer: &buf, layout: wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some(row), rows_per_image: Some(h) } },
-        wgpu::Extent3d { width: w, height: h, depth_or_array_layers: 1 },
+        wgpu::TexelCopyTextureInfo {
+            texture,
+            mip_level: 0,
+            origin: wgpu::Origin3d::ZERO,
+            aspect: wgpu::TextureAspect::All,
+        },
+        wgpu::TexelCopyBufferInfo {
+            buffer: &buf,
+            layout: wgpu::TexelCopyBufferLayout {
+                offset: 0,
+                bytes_per_row: Some(row),
+                rows_per_image: Some(h),
+            },
+        },
+        wgpu::Extent3d {
+            width: w,
+            height: h,
+            depth_or_array_layers: 1,
+        },
     );
     queue.submit([enc.finish()]);
     let slice = buf.slice(..);

@@ -1,0 +1,109 @@
+//! The teleoperation screen driven through its real widgets (egui_kittest,
+//! found by label), on the simulated unit and a simulated clock: mode
+//! switch, segment selection, deadman, e-stop, and the status strip
+//! reacting to each.
+
+use dissector_console::control::{ControlConfig, Controller, SteppedControl};
+use dissector_console::demo::demo_device;
+use dissector_console::gui::ConsoleApp;
+use dissector_core::Robot;
+use egui_kittest::Harness;
+use egui_kittest::kittest::Queryable;
+
+fn harness() -> Harness<'static, ConsoleApp> {
+    let robot = Robot::default();
+    // no demo tour here: the test is the operator
+    let cfg = ControlConfig {
+        tour_after_idle_us: None,
+        ..ControlConfig::default()
+    };
+    let control = SteppedControl::new(Controller::new(demo_device(robot.clone(), 3), cfg, true), 10_000);
+    let mut h = Harness::builder()
+        .with_size(egui::vec2(1280.0, 800.0))
+        .build_eframe(move |_cc| ConsoleApp::new(Box::new(control), robot, None));
+    // 0.3 s of simulated time: link up, drives on
+    h.run_steps(30);
+    h
+}
+
+fn shows(h: &Harness<'_, ConsoleApp>, text: &str) -> bool {
+    h.query_all_by_label(text).next().is_some()
+}
+
+#[test]
+fn status_strip_shows_the_link_and_drives() {
+    let h = harness();
+    assert!(shows(&h, "CONNECTED"));
+    assert!(shows(&h, "ON"), "drives on in demo mode");
+    assert!(shows(&h, "SEGMENT") && shows(&h, "DISTAL"));
+    assert!(shows(&h, "released"), "deadman released with no input");
+}
+
+#[test]
+fn mode_switch_and_segment_selection() {
+    let mut h = harness();
+    h.get_by_label("Tip mode").click();
+    h.run_steps(3);
+    assert!(shows(&h, "TIP"), "status strip says TIP");
+    h.get_by_label("Segment mode").click();
+    h.run_steps(3);
+    assert!(
+        h.query_all_by_label("SEGMENT").count() == 2 && !shows(&h, "TIP"),
+        "the MODE chip says SEGMENT"
+    );
+    h.get_by_label("Proximal").click();
+    h.run_steps(3);
+    assert!(shows(&h, "PROXIMAL"));
+    h.get_by_label("Distal").click();
+    h.run_steps(3);
+    assert!(shows(&h, "DISTAL"));
+}
+
+#[test]
+fn deadman_key_moves_only_while_held() {
+    let mut h = harness();
+    let d_d = |h: &Harness<'_, ConsoleApp>| h.state().snapshot().unwrap().device.commanded.unwrap().d_d_mm;
+    // the stick alone does nothing
+    h.key_down(egui::Key::ArrowRight);
+    h.run_steps(20);
+    assert!(d_d(&h).abs() < 1e-3, "no motion without the deadman");
+    h.key_down(egui::Key::Space);
+    h.run_steps(40);
+    assert!(shows(&h, "HELD"), "deadman held");
+    let bent = d_d(&h);
+    assert!(bent > 0.5, "stick right bends the distal segment: d_d = {bent}");
+    h.key_up(egui::Key::Space);
+    // the key sample expires 100 ms after the last frame that sent it held
+    h.run_steps(15);
+    assert!(shows(&h, "released"));
+    let held_at = d_d(&h);
+    h.run_steps(30);
+    assert_eq!(d_d(&h), held_at, "released: the segment holds");
+    h.key_up(egui::Key::ArrowRight);
+}
+
+#[test]
+fn estop_latches_and_reset_clears() {
+    let mut h = harness();
+    h.get_by_label("E-STOP  (Esc)").click();
+    h.run_steps(5);
+    assert!(shows(&h, "PRESSED"), "status strip shows the e-stop");
+    assert!(shows(&h, "OFF"), "drives off");
+    h.get_by_label("Enable drives").click();
+    h.run_steps(5);
+    assert!(shows(&h, "PRESSED") && shows(&h, "OFF"), "enable refused while e-stopped");
+    h.get_by_label("Reset").click();
+    h.run_steps(5);
+    assert!(shows(&h, "clear"));
+    h.get_by_label("Enable drives").click();
+    h.run_steps(10);
+    assert!(shows(&h, "ON"), "drives on again after reset and enable");
+}
+
+#[test]
+fn escape_is_a_one_key_estop() {
+    let mut h = harness();
+    h.key_press(egui::Key::Escape);
+    h.run_steps(5);
+    assert!(shows(&h, "PRESSED"));
+}

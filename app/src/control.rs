@@ -845,3 +845,90 @@ pub fn spawn(mut controller: Controller, mut pollers: Vec<Box<dyn InputPoller>>,
         thread: Some(thread),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::demo::demo_device;
+
+    fn ready() -> (Controller, u64) {
+        let cfg = ControlConfig {
+            tour_after_idle_us: None,
+            ..ControlConfig::default()
+        };
+        let mut c = Controller::new(demo_device(Robot::default(), 5), cfg, true);
+        let mut t = 0;
+        for _ in 0..300 {
+            t += 1000;
+            c.tick(t);
+        }
+        assert!(c.snapshot(t).device.enabled);
+        (c, t)
+    }
+
+    fn stick(t_us: u64, x: f64, y: f64) -> InputSample {
+        InputSample {
+            t_us,
+            source: InputSource::Gamepad,
+            x,
+            y,
+            advance: 0.0,
+            retract: 0.0,
+            deadman: true,
+            clutch: false,
+        }
+    }
+
+    fn run(c: &mut Controller, t: &mut u64, ms: u64, x: f64, y: f64) {
+        for _ in 0..ms {
+            *t += 1000;
+            c.set_external_input(Some(stick(*t, x, y)));
+            c.tick(*t);
+        }
+    }
+
+    #[test]
+    fn segment_mode_maps_stick_angle_to_the_bending_plane() {
+        let (mut c, mut t) = ready();
+        c.handle(t, Intent::SelectSegment(SegmentSel::Distal));
+        run(&mut c, &mut t, 3000, 0.0, 1.0);
+        let j = c.snapshot(t).device.commanded.unwrap();
+        assert!((j.phi_d_rad - std::f64::consts::FRAC_PI_2).abs() < 1e-6, "{j:?}");
+        let full = c.robot.joints.d_d_mm.max;
+        assert!((j.d_d_mm - full).abs() < 1e-6, "full deflection is theta_max: {j:?}");
+        assert!(j.d_p_mm.abs() < 1e-3, "the other segment holds");
+    }
+
+    #[test]
+    fn tip_mode_moves_the_tip_up_in_the_image() {
+        let (mut c, mut t) = ready();
+        // bend a little first so the tip frame is well defined
+        c.handle(t, Intent::SelectSegment(SegmentSel::Distal));
+        run(&mut c, &mut t, 500, 0.5, 0.0);
+        c.handle(t, Intent::SetMode(Mode::Tip));
+        let j0 = c.snapshot(t).device.commanded.unwrap();
+        let f0 = c.robot.forward(&j0);
+        let up = f0.base_from_tip.rotation * Vector3::x();
+        run(&mut c, &mut t, 400, 0.0, 1.0);
+        let j1 = c.snapshot(t).device.commanded.unwrap();
+        let d = c.robot.forward(&j1).tip_in_base() - f0.tip_in_base();
+        assert!(d.norm() > 0.5, "the tip moved: {d}");
+        assert!(d.normalize().dot(&up) > 0.9, "along the image's up: {d} vs {up}");
+    }
+
+    #[test]
+    fn stale_input_does_not_move_the_robot() {
+        let (mut c, mut t) = ready();
+        let before = c.snapshot(t).device.commanded.unwrap();
+        let old = stick(t, 1.0, 0.0);
+        for _ in 0..500 {
+            t += 1000;
+            c.set_external_input(Some(old)); // the same sample, ageing
+            c.tick(t);
+        }
+        let after = c.snapshot(t).device.commanded.unwrap();
+        // at most the first 100 ms of motion
+        assert!((after.d_d_mm - before.d_d_mm).abs() < 3.0 * 0.11, "{before:?} -> {after:?}");
+        assert!(!c.snapshot(t).deadman);
+    }
+}

@@ -63,7 +63,10 @@ impl InputPoller for ScriptedStick {
 
 pub fn run(args: DemoArgs) -> ExitCode {
     if !args.headless {
-        return crate::gui::run(crate::gui::Options { demo: true });
+        return crate::gui::run(crate::gui::Options {
+            demo: true,
+            frame_stats: false,
+        });
     }
     let valid = args.seconds.is_finite() && args.seconds > 0.0 && args.rate_hz.is_finite() && (10.0..=5000.0).contains(&args.rate_hz);
     if !valid {

@@ -17,6 +17,8 @@ use std::time::Instant;
 
 pub struct Options {
     pub demo: bool,
+    /// Print the screen's frame rate to stderr every 10 s.
+    pub frame_stats: bool,
 }
 
 /// The console window.
@@ -32,6 +34,8 @@ pub struct ConsoleApp {
     ui_ms: f64,
     /// The on-screen deadman button is held.
     deadman_button: bool,
+    /// Frame counting for `--frame-stats`: (window start, frames in it).
+    frame_stats: Option<(Instant, u32)>,
 }
 
 impl ConsoleApp {
@@ -56,7 +60,13 @@ impl ConsoleApp {
             last: None,
             ui_ms: 0.0,
             deadman_button: false,
+            frame_stats: None,
         }
+    }
+
+    /// Print the frame rate every 10 s (`--frame-stats`).
+    pub fn log_frame_stats(&mut self) {
+        self.frame_stats = Some((Instant::now(), 0));
     }
 
     /// The snapshot on screen.
@@ -319,6 +329,23 @@ impl eframe::App for ConsoleApp {
         let began = Instant::now();
         self.ui_inner(ui);
         let ms = began.elapsed().as_secs_f64() * 1e3;
+        if let Some((since, n)) = &mut self.frame_stats {
+            *n += 1;
+            let secs = since.elapsed().as_secs_f64();
+            if secs >= 10.0 {
+                let st = self.last.as_ref().map(|s| s.stats).unwrap_or_default();
+                eprintln!(
+                    "dissector-console: screen {:.1} fps over {secs:.1} s; control loop {:.0} Hz, overruns {}, late wake-ups {}, jitter p99 {:.0} us",
+                    f64::from(*n) / secs,
+                    st.rate_hz,
+                    st.overruns,
+                    st.late_ticks,
+                    st.jitter_p99_us
+                );
+                *since = Instant::now();
+                *n = 0;
+            }
+        }
         self.ui_ms = 0.9 * self.ui_ms + 0.1 * ms;
     }
 }
@@ -481,36 +508,52 @@ impl ConsoleApp {
     }
 
     fn plots(&self, ui: &mut egui::Ui, s: &Snapshot) {
-        use egui_plot::{Legend, Line, Plot, PlotPoints};
+        use egui_plot::{Line, Plot, PlotPoints};
         let names = ["q_p mm", "d_p mm", "φ_p rad", "q_d mm", "d_d mm", "φ_d rad"];
-        let plot_for = |ui: &mut egui::Ui, id: &str, idx: [usize; 3]| {
+        let colors = [
+            Color32::from_rgb(240, 110, 100),
+            Color32::from_rgb(110, 210, 120),
+            Color32::from_rgb(110, 160, 250),
+        ];
+        let plot_for = |ui: &mut egui::Ui, id: &str, title: &str, idx: [usize; 3]| {
+            // A legend as one row of coloured words: egui_plot's legend boxes
+            // cost a software rasteriser more than the traces.
+            ui.horizontal(|ui| {
+                ui.label(title);
+                for (k, &i) in idx.iter().enumerate() {
+                    ui.label(RichText::new(names[i]).color(colors[k]));
+                }
+            });
             Plot::new(id)
-                .height(110.0)
-                .legend(Legend::default())
+                .height(105.0)
                 .allow_scroll(false)
+                .allow_drag(false)
                 .show_background(false)
                 .show(ui, |p| {
-                    for &i in &idx {
-                        // the last 10 s, every other sample: enough for the eye,
-                        // cheap to tessellate on a software renderer
-                        let recent = s.history.iter().rev().take(1000).step_by(2).rev();
+                    for (k, &i) in idx.iter().enumerate() {
+                        // the last 10 s at 10 Hz: enough for the eye, cheap to draw
+                        let recent = s.history.iter().rev().take(1000).step_by(10).rev();
                         let cmd: PlotPoints = recent.clone().map(|(t, c, _)| [*t, c.to_vector()[i]]).collect();
                         let meas: PlotPoints = recent.filter_map(|(t, _, m)| m.map(|m| [*t, m.to_vector()[i]])).collect();
-                        p.line(Line::new(format!("{} cmd", names[i]), cmd).width(1.5));
-                        p.line(Line::new(format!("{} meas", names[i]), meas).width(1.0));
+                        p.line(Line::new(format!("{} commanded", names[i]), cmd).color(colors[k]).width(2.0));
+                        p.line(
+                            Line::new(format!("{} measured", names[i]), meas)
+                                .color(colors[k].gamma_multiply(0.6))
+                                .width(1.0),
+                        );
                     }
                 });
         };
-        ui.label("Proximal joints: commanded (thick) vs measured (thin)");
-        plot_for(ui, "prox", [0, 1, 2]);
-        ui.label("Distal joints");
-        plot_for(ui, "dist", [3, 4, 5]);
+        ui.label(RichText::new("Commanded (thick) and measured (thin) joints").size(12.0).color(GREY));
+        plot_for(ui, "prox", "Proximal joints", [0, 1, 2]);
+        plot_for(ui, "dist", "Distal joints", [3, 4, 5]);
     }
 }
 
 /// Opens the console window (demo mode: the simulated unit).
 pub fn run(opts: Options) -> ExitCode {
     let _ = opts.demo; // demo is the only device until a device config is given
+    let frame_stats = opts.frame_stats;
     let robot = Robot::default();
     let start = Instant::now();
     let controller = Controller::new(crate::demo::demo_device(robot.clone(), 1), ControlConfig::default(), true);
@@ -535,7 +578,13 @@ pub fn run(opts: Options) -> ExitCode {
     let result = eframe::run_native(
         "dissector-console",
         native,
-        Box::new(move |cc| Ok(Box::new(ConsoleApp::new(Box::new(handle), robot, cc.wgpu_render_state.as_ref())))),
+        Box::new(move |cc| {
+            let mut app = ConsoleApp::new(Box::new(handle), robot, cc.wgpu_render_state.as_ref());
+            if frame_stats {
+                app.log_frame_stats();
+            }
+            Ok(Box::new(app))
+        }),
     );
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -19,6 +19,9 @@ struct Cli {
     /// Run on the simulated actuation unit and endoscope (the default when no hardware is configured).
     #[arg(long)]
     demo: bool,
+    /// Print the screen's frame rate and the loop figures to stderr every 10 s.
+    #[arg(long)]
+    frame_stats: bool,
     /// Device configuration (transport, unit, input mapping).
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
@@ -46,7 +49,10 @@ fn main() -> ExitCode {
         // No hardware configuration yet: the console runs in demo mode.
         None => {
             let _ = cli.config;
-            gui::run(gui::Options { demo: true })
+            gui::run(gui::Options {
+                demo: true,
+                frame_stats: cli.frame_stats,
+            })
         }
     }
 }

@@ -262,9 +262,14 @@ struct Blit {
     bind_group: Option<wgpu::BindGroup>,
 }
 
-/// 4x multisampling if the adapter offers it for the view's format, else 1.
+/// 4x multisampling if the adapter offers it for the view's format and is
+/// a GPU; 1 on a software rasteriser (lavapipe, llvmpipe), where four
+/// samples a pixel cost the frame rate the console needs.
 #[must_use]
 pub fn sample_count(adapter: &wgpu::Adapter) -> u32 {
+    if adapter.get_info().device_type == wgpu::DeviceType::Cpu && std::env::var_os("DISSECTOR_MSAA").is_none() {
+        return 1;
+    }
     let f = adapter.get_texture_format_features(COLOR_FORMAT).flags;
     let d = adapter.get_texture_format_features(DEPTH_FORMAT).flags;
     if f.sample_count_supported(SAMPLES) && d.sample_count_supported(SAMPLES) {

@@ -64,6 +64,10 @@ pub struct InputSample {
     pub retract: f64,
     pub deadman: bool,
     pub clutch: bool,
+    /// A segment selection switch's position, where the device has one.
+    pub segment: Option<SegmentSel>,
+    /// The device's e-stop button.
+    pub estop: bool,
 }
 
 impl InputSample {
@@ -78,6 +82,8 @@ impl InputSample {
             retract: 0.0,
             deadman: false,
             clutch: false,
+            segment: None,
+            estop: false,
         }
     }
 }
@@ -153,10 +159,10 @@ pub struct Snapshot {
     pub singular: bool,
     /// The tip target in tip mode.
     pub target_in_base: Option<Point3<f64>>,
-    pub log: Vec<LogLine>,
+    pub log: Arc<Vec<LogLine>>,
     pub stats: LoopStats,
-    /// History for the plots: (t_s, commanded, measured).
-    pub history: Vec<(f64, Joints, Option<Joints>)>,
+    /// History for the plots, the last 10 s at 10 Hz: (t_s, commanded, measured).
+    pub history: Arc<Vec<(f64, Joints, Option<Joints>)>>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -233,7 +239,10 @@ pub struct Controller {
     tour_enabled: bool,
     last_input_us: u64,
     log: VecDeque<LogLine>,
+    /// The log as the last snapshot shared it; rebuilt when a line is added.
+    log_shared: std::cell::RefCell<Option<Arc<Vec<LogLine>>>>,
     history: VecDeque<(f64, Joints, Option<Joints>)>,
+    history_shared: std::cell::RefCell<Option<Arc<Vec<(f64, Joints, Option<Joints>)>>>>,
     last_history_us: u64,
     seen_faults: usize,
     auto_enable: bool,
@@ -250,6 +259,9 @@ pub struct Controller {
     last_device: Option<DeviceSnapshot>,
     stats_cache: std::cell::Cell<(u64, LoopStats)>,
     latency_counted_us: Option<u64>,
+    /// The unit serial number the configuration expects.
+    expected_serial: Option<String>,
+    wrong_unit: bool,
 }
 
 const STATS_WINDOW: usize = 5000;
@@ -301,7 +313,9 @@ impl Controller {
             tour_enabled: cfg.tour_after_idle_us.is_some(),
             last_input_us: 0,
             log: VecDeque::new(),
+            log_shared: std::cell::RefCell::new(None),
             history: VecDeque::new(),
+            history_shared: std::cell::RefCell::new(None),
             last_history_us: 0,
             seen_faults: 0,
             auto_enable,
@@ -317,6 +331,8 @@ impl Controller {
             last_device: None,
             stats_cache: std::cell::Cell::new((0, LoopStats::default())),
             latency_counted_us: None,
+            expected_serial: None,
+            wrong_unit: false,
         };
         c.say(0, Severity::Info, format!("Console started on {}.", c.device.link().describe()));
         c
@@ -327,6 +343,12 @@ impl Controller {
             self.log.pop_front();
         }
         self.log.push_back(LogLine { t_us, severity, text });
+        self.log_shared.replace(None);
+    }
+
+    /// Refuse teleoperation unless the connected unit reports this serial.
+    pub fn expect_unit(&mut self, serial: Option<String>) {
+        self.expected_serial = serial;
     }
 
     /// The input sample the last tick acted on, the first time it did: the
@@ -397,7 +419,13 @@ impl Controller {
                 self.say(now_us, Severity::Info, "Reset: faults cleared, drives off.".into());
             }
             Intent::Enable => {
-                if !self.device.enable() {
+                if self.wrong_unit {
+                    self.say(
+                        now_us,
+                        Severity::Error,
+                        "Drives not enabled: this is not the configured unit.".into(),
+                    );
+                } else if !self.device.enable() {
                     self.say(
                         now_us,
                         Severity::Warning,
@@ -442,6 +470,22 @@ impl Controller {
         self.last_tick_us = Some(now_us);
         self.ticks += 1;
 
+        // A device's e-stop acts with or without the deadman; its segment
+        // switch selects the segment.
+        for s in [self.keys, self.external].into_iter().flatten() {
+            if now_us.saturating_sub(s.t_us) > self.cfg.input_timeout_us {
+                continue;
+            }
+            if s.estop && !self.device.snapshot().estop {
+                self.handle(now_us, Intent::EStop);
+            }
+            if let Some(seg) = s.segment {
+                if seg != self.segment {
+                    self.segment = seg;
+                    self.joint_goal = None;
+                }
+            }
+        }
         let input = self.input(now_us);
         if input.is_some() {
             self.last_input_us = now_us;
@@ -473,8 +517,33 @@ impl Controller {
             _ => None,
         };
         let d = self.device.tick(now_us, goal.as_ref());
+        // the unit must be the configured one
+        if let (Some(want), Some(unit)) = (&self.expected_serial, &d.unit) {
+            if &unit.serial != want && !self.wrong_unit {
+                self.wrong_unit = true;
+                self.device.disable();
+                self.say(
+                    now_us,
+                    Severity::Error,
+                    format!(
+                        "Connected unit {} is not the configured {want}: teleoperation refused.",
+                        unit.serial
+                    ),
+                );
+            }
+        }
         // auto-enable (demo), and every new fault said once
-        if self.auto_enable && !d.enabled && d.faults.is_empty() && d.measured.is_some() && !d.estop && self.device.enable() {
+        if self.wrong_unit && d.enabled {
+            self.device.disable();
+        }
+        if self.auto_enable
+            && !self.wrong_unit
+            && !d.enabled
+            && d.faults.is_empty()
+            && d.measured.is_some()
+            && !d.estop
+            && self.device.enable()
+        {
             self.say(now_us, Severity::Info, "Drives enabled.".into());
         }
         if d.faults.len() > self.seen_faults {
@@ -485,13 +554,14 @@ impl Controller {
         }
         self.seen_faults = d.faults.len();
 
-        if now_us.saturating_sub(self.last_history_us) >= 10_000 {
+        if now_us.saturating_sub(self.last_history_us) >= 100_000 {
             self.last_history_us = now_us;
             if let Some(c) = d.commanded.or(d.measured) {
-                if self.history.len() >= 1000 {
+                if self.history.len() >= 100 {
                     self.history.pop_front();
                 }
                 self.history.push_back((now_us as f64 * 1e-6, c, d.measured));
+                self.history_shared.replace(None);
             }
         }
         self.last_input = input;
@@ -525,9 +595,17 @@ impl Controller {
             out_of_reach: self.out_of_reach,
             singular,
             target_in_base: if self.mode == Mode::Tip { self.target } else { None },
-            log: self.log.iter().cloned().collect(),
+            log: self
+                .log_shared
+                .borrow_mut()
+                .get_or_insert_with(|| Arc::new(self.log.iter().cloned().collect()))
+                .clone(),
             stats: self.stats(now_us),
-            history: self.history.iter().cloned().collect(),
+            history: self
+                .history_shared
+                .borrow_mut()
+                .get_or_insert_with(|| Arc::new(self.history.iter().copied().collect()))
+                .clone(),
         }
     }
 
@@ -868,14 +946,10 @@ mod tests {
 
     fn stick(t_us: u64, x: f64, y: f64) -> InputSample {
         InputSample {
-            t_us,
-            source: InputSource::Gamepad,
             x,
             y,
-            advance: 0.0,
-            retract: 0.0,
             deadman: true,
-            clutch: false,
+            ..InputSample::idle(t_us, InputSource::Gamepad)
         }
     }
 
@@ -930,5 +1004,44 @@ mod tests {
         // at most the first 100 ms of motion
         assert!((after.d_d_mm - before.d_d_mm).abs() < 3.0 * 0.11, "{before:?} -> {after:?}");
         assert!(!c.snapshot(t).deadman);
+    }
+
+    #[test]
+    fn a_device_estop_and_segment_switch_act() {
+        let (mut c, mut t) = ready();
+        t += 1000;
+        let s = InputSample {
+            segment: Some(SegmentSel::Proximal),
+            ..InputSample::idle(t, InputSource::Joystick)
+        };
+        c.set_external_input(Some(s));
+        c.tick(t);
+        assert_eq!(c.snapshot(t).segment, SegmentSel::Proximal, "the switch selects, deadman or not");
+        t += 1000;
+        c.set_external_input(Some(InputSample {
+            estop: true,
+            ..InputSample::idle(t, InputSource::Joystick)
+        }));
+        c.tick(t);
+        let snap = c.snapshot(t);
+        assert!(snap.device.estop && !snap.device.enabled);
+    }
+
+    #[test]
+    fn another_unit_than_the_configured_one_is_refused() {
+        let cfg = ControlConfig {
+            tour_after_idle_us: None,
+            ..ControlConfig::default()
+        };
+        let mut c = Controller::new(demo_device(Robot::default(), 5), cfg, true);
+        c.expect_unit(Some("DSX-0007".into()));
+        let mut t = 0;
+        for _ in 0..300 {
+            t += 1000;
+            c.tick(t);
+        }
+        let s = c.snapshot(t);
+        assert!(!s.device.enabled, "not enabled on the wrong unit");
+        assert!(s.log.iter().any(|l| l.text.contains("SIM-DEMO") && l.text.contains("DSX-0007")));
     }
 }

@@ -56,7 +56,7 @@ impl InputPoller for ScriptedStick {
             advance: if (t % 4.0) < 2.0 { 0.3 } else { 0.0 },
             retract: if (t % 4.0) >= 2.0 { 0.3 } else { 0.0 },
             deadman: true,
-            clutch: false,
+            ..InputSample::idle(now_us, InputSource::Joystick)
         })
     }
 }
@@ -64,7 +64,7 @@ impl InputPoller for ScriptedStick {
 pub fn run(args: DemoArgs) -> ExitCode {
     if !args.headless {
         return crate::gui::run(crate::gui::Options {
-            demo: true,
+            device: crate::config::DeviceConfig::default(),
             frame_stats: false,
         });
     }

@@ -16,7 +16,8 @@ use std::sync::Arc;
 use std::time::Instant;
 
 pub struct Options {
-    pub demo: bool,
+    /// The device: demo mode (the simulated unit) when its transport is `Sim`.
+    pub device: crate::config::DeviceConfig,
     /// Print the screen's frame rate to stderr every 10 s.
     pub frame_stats: bool,
 }
@@ -94,6 +95,8 @@ impl ConsoleApp {
                 retract: f64::from(u8::from(i.key_down(egui::Key::PageDown))),
                 deadman: i.key_down(egui::Key::Space) || self.deadman_button,
                 clutch: i.modifiers.shift,
+                segment: None,
+                estop: false,
             };
             let mut intents = Vec::new();
             if i.key_pressed(egui::Key::Escape) {
@@ -550,19 +553,68 @@ impl ConsoleApp {
     }
 }
 
-/// Opens the console window (demo mode: the simulated unit).
+/// The device a configuration names.
+///
+/// # Errors
+/// The transport could not be opened, in words.
+pub fn open_device(cfg: &crate::config::DeviceConfig, robot: &Robot) -> Result<dissector_device::supervisor::Device, String> {
+    use crate::config::Transport as T;
+    use dissector_device::link::{Link, LinkTiming, SerialTransport, Transport, UdpTransport};
+    use dissector_device::supervisor::{Device, SupervisorConfig};
+    let transport: Box<dyn Transport> = match &cfg.transport {
+        T::Sim => return Ok(crate::demo::demo_device(robot.clone(), 1)),
+        T::Serial { path, baud } => Box::new(SerialTransport::open(path, *baud).map_err(|e| e.to_string())?),
+        T::Udp { unit, local } => Box::new(UdpTransport::open(*local, *unit).map_err(|e| e.to_string())?),
+    };
+    Ok(Device::new(
+        Link::new(transport, LinkTiming::default()),
+        robot.clone(),
+        SupervisorConfig::default(),
+    ))
+}
+
+/// Opens the console window on the configured device (demo mode: the
+/// simulated unit, drives enabled by themselves).
 pub fn run(opts: Options) -> ExitCode {
-    let _ = opts.demo; // demo is the only device until a device config is given
     let frame_stats = opts.frame_stats;
     let robot = Robot::default();
+    let demo = opts.device.transport == crate::config::Transport::Sim;
+    let device = match open_device(&opts.device, &robot) {
+        Ok(d) => d,
+        Err(e) => {
+            eprintln!("dissector-console: {e}");
+            return ExitCode::from(2);
+        }
+    };
     let start = Instant::now();
-    let controller = Controller::new(crate::demo::demo_device(robot.clone(), 1), ControlConfig::default(), true);
-    let pollers: Vec<Box<dyn control::InputPoller>> = crate::input::gamepad_poller().into_iter().collect();
+    let cfg = ControlConfig {
+        rate_hz: opts.device.rate_hz,
+        tour_after_idle_us: demo.then_some(3_000_000),
+        ..ControlConfig::default()
+    };
+    let mut controller = Controller::new(device, cfg, demo);
+    controller.expect_unit(opts.device.unit_serial.clone());
+    let mut pollers: Vec<Box<dyn control::InputPoller>> = crate::input::gamepad_poller().into_iter().collect();
+    if let Some(j) = &opts.device.joystick {
+        match crate::input::JoystickPoller::bind(j) {
+            Ok(p) => pollers.push(Box::new(p)),
+            Err(e) => {
+                eprintln!("dissector-console: {e}");
+                return ExitCode::from(2);
+            }
+        }
+    }
     let handle = control::spawn(controller, pollers, start);
+    let title = if demo {
+        "dissector-console — demo (simulated unit)".to_owned()
+    } else {
+        format!(
+            "dissector-console — {}",
+            opts.device.unit_serial.as_deref().unwrap_or("actuation unit")
+        )
+    };
     let native = eframe::NativeOptions {
-        viewport: egui::ViewportBuilder::default()
-            .with_title("dissector-console — demo (simulated unit)")
-            .with_inner_size([1280.0, 800.0]),
+        viewport: egui::ViewportBuilder::default().with_title(title).with_inner_size([1280.0, 800.0]),
         renderer: eframe::Renderer::Wgpu,
         // Frames as fast as they come: the screen shows live state, and a
         // software rasteriser without a vertical blank waits long on vsync.

@@ -1,7 +1,8 @@
 //! Input devices polled by the control thread: a gamepad through gilrs.
 //! (The keyboard comes from the UI; the wireless joystick from `device`.)
 
-use crate::control::{InputPoller, InputSample, InputSource, Severity};
+use crate::control::{InputPoller, InputSample, InputSource, SegmentSel, Severity};
+use dissector_device::joystick::{JoystickLink, JoystickReceiver, SegmentSwitch, button};
 use gilrs::{Axis, Button, EventType, Gilrs};
 
 /// A gamepad: left stick = stick, right/left trigger = advance/retract,
@@ -44,6 +45,8 @@ impl InputPoller for GamepadPoller {
             retract: pad.button_data(Button::LeftTrigger2).map_or(0.0, |b| f64::from(b.value())),
             deadman,
             clutch: pad.is_pressed(Button::RightTrigger),
+            segment: None,
+            estop: false,
         })
     }
 }
@@ -57,5 +60,58 @@ pub fn gamepad_poller() -> Option<Box<dyn InputPoller>> {
             eprintln!("dissector-console: no gamepad support: {e}");
             None
         }
+    }
+}
+
+/// The wireless joystick (the paper's control unit) on UDP: stick, segment
+/// switch, deadman, advance/retract, clutch and e-stop buttons. 100 ms
+/// without a valid packet is no input.
+pub struct JoystickPoller {
+    link: JoystickLink,
+    /// Counter the clock started at: the receiver keeps its own times.
+    was_live: bool,
+}
+
+impl JoystickPoller {
+    /// Listens on `cfg.listen` for the paired joystick.
+    ///
+    /// # Errors
+    /// The socket's error, in words.
+    pub fn bind(cfg: &crate::config::JoystickConfig) -> Result<Self, String> {
+        let receiver = JoystickReceiver::new(cfg.pairing_key.clone(), cfg.device_id, None);
+        let link = JoystickLink::bind(cfg.listen, receiver)
+            .map_err(|e| format!("cannot listen for the wireless joystick on {}: {e}", cfg.listen))?;
+        Ok(Self { link, was_live: false })
+    }
+}
+
+impl InputPoller for JoystickPoller {
+    fn poll(&mut self, now_us: u64, log: &mut dyn FnMut(Severity, String)) -> Option<InputSample> {
+        let state = self.link.poll(now_us);
+        match (&state, self.was_live) {
+            (Some(_), false) => log(Severity::Info, "Wireless joystick connected.".into()),
+            (None, true) => log(
+                Severity::Warning,
+                "Wireless joystick silent: motion stopped (deadman released).".into(),
+            ),
+            _ => {}
+        }
+        self.was_live = state.is_some();
+        let s = state?;
+        Some(InputSample {
+            t_us: now_us,
+            source: InputSource::Joystick,
+            x: s.x,
+            y: s.y,
+            advance: if s.pressed(button::ADVANCE) { 1.0 } else { 0.0 },
+            retract: if s.pressed(button::RETRACT) { 1.0 } else { 0.0 },
+            deadman: s.pressed(button::DEADMAN),
+            clutch: s.pressed(button::CLUTCH),
+            segment: Some(match s.segment {
+                SegmentSwitch::Proximal => SegmentSel::Proximal,
+                SegmentSwitch::Distal => SegmentSel::Distal,
+            }),
+            estop: s.pressed(button::ESTOP),
+        })
     }
 }

@@ -46,11 +46,21 @@ fn main() -> ExitCode {
         Some(Command::Demo(args)) => demo::run(args),
         Some(Command::Sim(args)) => sim_cmd::run(args),
         Some(Command::JoystickSim(args)) => joystick_cmd::run(args),
-        // No hardware configuration yet: the console runs in demo mode.
+        // Without a device configuration (or with --demo) the console runs
+        // on the simulated unit.
         None => {
-            let _ = cli.config;
+            let device = match (&cli.config, cli.demo) {
+                (Some(path), false) => match dissector_console::config::DeviceConfig::load(path) {
+                    Ok(c) => c,
+                    Err(e) => {
+                        eprintln!("dissector-console: {e}");
+                        return ExitCode::from(2);
+                    }
+                },
+                _ => dissector_console::config::DeviceConfig::default(),
+            };
             gui::run(gui::Options {
-                demo: true,
+                device,
                 frame_stats: cli.frame_stats,
             })
         }

@@ -133,13 +133,24 @@ fn a_bad_device_configuration_is_refused_before_any_window() {
     std::fs::create_dir_all(&dir).unwrap();
     let file = dir.join("device.toml");
     std::fs::write(&file, "[device]\ntransport = \"serial\"\nbaud = 5\nserial = \"/dev/ttyACM0\"\n").unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_dissector-console")).arg("--config").arg(&file).output().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_dissector-console"))
+        .arg("--config")
+        .arg(&file)
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("device.toml") && err.contains("device.baud") && err.contains('5'), "{err}");
+    assert!(
+        err.contains("device.toml") && err.contains("device.baud") && err.contains('5'),
+        "{err}"
+    );
     // a serial port that is not there: a clear error, no window
     std::fs::write(&file, "[device]\ntransport = \"serial\"\nserial = \"/dev/no-such-port\"\n").unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_dissector-console")).arg("--config").arg(&file).output().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_dissector-console"))
+        .arg("--config")
+        .arg(&file)
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("/dev/no-such-port"));
 }

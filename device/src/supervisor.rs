@@ -32,6 +32,10 @@ pub struct SupervisorConfig {
     pub heartbeat_us: u64,
 }
 
+/// How close d_d (mm) and phi_d (rad) must be to the nested rule's values
+/// before the distal tube may enter the proximal.
+pub const NESTED_ENTRY_TOL: (f64, f64) = (0.02, 0.01);
+
 impl Default for SupervisorConfig {
     fn default() -> Self {
         Self {
@@ -287,7 +291,10 @@ impl<T: Transport> Device<T> {
             self.tracking_since = [None; 6];
             return;
         };
-        let m = self.robot.in_force(measured).to_vector();
+        // Raw measured joints against the command: the motors follow the
+        // commanded values, and near q_d = 0 the nested rule applied to a
+        // noisy measurement would force a d_d the motors were never sent.
+        let m = measured.to_vector();
         for i in 0..6 {
             let err = (cmd[i] - m[i]).abs();
             if err > self.cfg.tracking_limit[i] {
@@ -316,7 +323,7 @@ impl<T: Transport> Device<T> {
             let start = *self.commanded.get_or_insert_with(|| self.robot.in_force(&measured).to_vector());
             let goal = target.map_or(start, |t| self.clamp_to_ranges(t));
             let next = self.rate_limit(&start, &goal, dt);
-            let next = self.robot.in_force(&Joints::from_vector(&next)).to_vector();
+            let next = self.nested_entry(&start, next);
             self.commanded = Some(next);
             let cmd = self.motor_targets(&Joints::from_vector(&next));
             self.link.send(&cmd)?;
@@ -328,6 +335,26 @@ impl<T: Transport> Device<T> {
             self.last_send_us = now_us;
         }
         Ok(())
+    }
+
+    /// The nested rule without a jump: the distal tube enters the proximal
+    /// (q_d < 0) only once its bend and plane match what the rule forces
+    /// there (within [`NESTED_ENTRY_TOL`]); until then it waits at q_d = 0
+    /// while the rate-limited d_d and phi_d converge. Once nested, the
+    /// forced values are taken (they change with d_p, continuously).
+    fn nested_entry(&self, start: &Vector6<f64>, next: Vector6<f64>) -> Vector6<f64> {
+        if next[joint::Q_D] >= 0.0 {
+            return next;
+        }
+        let forced = self.robot.in_force(&Joints::from_vector(&next)).to_vector();
+        let matches = (next[joint::D_D] - forced[joint::D_D]).abs() <= NESTED_ENTRY_TOL.0 && next[joint::PHI_D].abs() <= NESTED_ENTRY_TOL.1;
+        if start[joint::Q_D] < 0.0 || matches {
+            forced
+        } else {
+            let mut held = next;
+            held[joint::Q_D] = 0.0;
+            held
+        }
     }
 
     /// Joint ranges and the nested rule.

@@ -248,3 +248,42 @@ fn a_joint_that_does_not_follow_is_a_tracking_fault() {
     assert!(s.faults.iter().any(|f| f.to_string().contains("off its command")));
     assert!(!s.enabled);
 }
+
+#[test]
+fn entering_the_nested_region_never_jumps_a_joint() {
+    let mut r = Rig::plain();
+    r.ready();
+    // bent distal, out of plane, then asked to nest
+    let free = Joints {
+        q_p_mm: 3.0,
+        d_p_mm: 1.5,
+        phi_p_rad: 0.2,
+        q_d_mm: 1.0,
+        d_d_mm: 2.0,
+        phi_d_rad: 1.0,
+    };
+    r.run(3000, Some(&free));
+    let nested = Robot::default().in_force(&Joints { q_d_mm: -3.0, ..free });
+    let cfg = SupervisorConfig::default();
+    let mut prev = r.dev.snapshot().commanded.unwrap();
+    let mut entered_with = None;
+    for _ in 0..4000 {
+        let s = r.run(1, Some(&nested));
+        let c = s.commanded.unwrap();
+        let step = c.to_vector() - prev.to_vector();
+        for i in 0..6 {
+            assert!(step[i].abs() <= cfg.max_velocity[i] * 1e-3 + 0.021, "joint {i} jumped {}", step[i]);
+        }
+        if c.q_d_mm < 0.0 && entered_with.is_none() {
+            entered_with = Some(prev);
+        }
+        assert_eq!(Robot::default().in_force(&c), c, "the nested rule holds at every tick");
+        prev = c;
+    }
+    let before = entered_with.expect("it nests in the end");
+    // it waited at the boundary until bend and plane matched
+    assert!(before.q_d_mm >= 0.0 && before.phi_d_rad.abs() <= 0.011, "{before:?}");
+    let s = r.dev.snapshot();
+    assert!(s.faults.is_empty(), "{:?}", s.faults);
+    assert!((s.commanded.unwrap().q_d_mm + 3.0).abs() < 1e-9);
+}

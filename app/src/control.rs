@@ -142,6 +142,9 @@ pub struct LoopStats {
     pub work_max_us: f64,
 }
 
+/// One plot sample: (time s, commanded, measured).
+pub type HistorySample = (f64, Joints, Option<Joints>);
+
 /// Everything the screen shows, as one value.
 #[derive(Debug, Clone)]
 pub struct Snapshot {
@@ -161,8 +164,8 @@ pub struct Snapshot {
     pub target_in_base: Option<Point3<f64>>,
     pub log: Arc<Vec<LogLine>>,
     pub stats: LoopStats,
-    /// History for the plots, the last 10 s at 10 Hz: (t_s, commanded, measured).
-    pub history: Arc<Vec<(f64, Joints, Option<Joints>)>>,
+    /// History for the plots, the last 10 s at 10 Hz.
+    pub history: Arc<Vec<HistorySample>>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -241,8 +244,8 @@ pub struct Controller {
     log: VecDeque<LogLine>,
     /// The log as the last snapshot shared it; rebuilt when a line is added.
     log_shared: std::cell::RefCell<Option<Arc<Vec<LogLine>>>>,
-    history: VecDeque<(f64, Joints, Option<Joints>)>,
-    history_shared: std::cell::RefCell<Option<Arc<Vec<(f64, Joints, Option<Joints>)>>>>,
+    history: VecDeque<HistorySample>,
+    history_shared: std::cell::RefCell<Option<Arc<Vec<HistorySample>>>>,
     last_history_us: u64,
     seen_faults: usize,
     auto_enable: bool,
@@ -479,11 +482,11 @@ impl Controller {
             if s.estop && !self.device.snapshot().estop {
                 self.handle(now_us, Intent::EStop);
             }
-            if let Some(seg) = s.segment {
-                if seg != self.segment {
-                    self.segment = seg;
-                    self.joint_goal = None;
-                }
+            if let Some(seg) = s.segment
+                && seg != self.segment
+            {
+                self.segment = seg;
+                self.joint_goal = None;
             }
         }
         let input = self.input(now_us);
@@ -518,19 +521,20 @@ impl Controller {
         };
         let d = self.device.tick(now_us, goal.as_ref());
         // the unit must be the configured one
-        if let (Some(want), Some(unit)) = (&self.expected_serial, &d.unit) {
-            if &unit.serial != want && !self.wrong_unit {
-                self.wrong_unit = true;
-                self.device.disable();
-                self.say(
-                    now_us,
-                    Severity::Error,
-                    format!(
-                        "Connected unit {} is not the configured {want}: teleoperation refused.",
-                        unit.serial
-                    ),
-                );
-            }
+        if let (Some(want), Some(unit)) = (&self.expected_serial, &d.unit)
+            && &unit.serial != want
+            && !self.wrong_unit
+        {
+            self.wrong_unit = true;
+            self.device.disable();
+            self.say(
+                now_us,
+                Severity::Error,
+                format!(
+                    "Connected unit {} is not the configured {want}: teleoperation refused.",
+                    unit.serial
+                ),
+            );
         }
         // auto-enable (demo), and every new fault said once
         if self.wrong_unit && d.enabled {

@@ -477,12 +477,15 @@ impl IkSolver {
             jac
         };
 
+        // residual, errors, cost and weighted Jacobian at a point
+        let at = |x: &Vector6<f64>| {
+            let (p, z, jac) = self.eval(region, x);
+            let (r, pe, ze) = residual(&p, &z);
+            (r, pe, ze, r.norm_squared(), weight_jac(jac))
+        };
         let mut x = clamp(x0, b);
-        let (p, z, jac) = self.eval(region, &x);
         *evals += 1;
-        let (mut r, mut p_err, mut z_err) = residual(&p, &z);
-        let mut jac = weight_jac(jac);
-        let mut cost = r.norm_squared();
+        let (mut r, mut p_err, mut z_err, mut cost, mut jac) = at(&x);
         let (start_p_err, start_z_err) = (p_err, z_err);
         let mut lambda = 1e-5;
         let mut used = 1u32;
@@ -516,14 +519,8 @@ impl IkSolver {
                 }
             }
             if wrapped {
-                let (p, z, j) = self.eval(region, &x);
                 used += 1;
-                let (r_new, pe, ze) = residual(&p, &z);
-                r = r_new;
-                p_err = pe;
-                z_err = ze;
-                cost = r.norm_squared();
-                jac = weight_jac(j);
+                (r, p_err, z_err, cost, jac) = at(&x);
                 continue;
             }
             let mut accepted = false;
@@ -557,17 +554,11 @@ impl IkSolver {
                 if (x_new - x).amax() < 1e-15 {
                     break;
                 }
-                let (p, z, jac_new) = self.eval(region, &x_new);
                 used += 1;
-                let (r_new, pe, ze) = residual(&p, &z);
-                let c_new = r_new.norm_squared();
-                if c_new.is_finite() && c_new < cost {
+                let trial = at(&x_new);
+                if trial.3.is_finite() && trial.3 < cost {
                     x = x_new;
-                    r = r_new;
-                    p_err = pe;
-                    z_err = ze;
-                    cost = c_new;
-                    jac = weight_jac(jac_new);
+                    (r, p_err, z_err, cost, jac) = trial;
                     lambda = (lambda * 0.2).max(1e-12);
                     accepted = true;
                     break;
@@ -588,14 +579,8 @@ impl IkSolver {
                 {
                     kicks += 1;
                     x = x_new;
-                    let (p, z, j) = self.eval(region, &x);
                     used += 1;
-                    let (r_new, pe, ze) = residual(&p, &z);
-                    r = r_new;
-                    p_err = pe;
-                    z_err = ze;
-                    cost = r.norm_squared();
-                    jac = weight_jac(j);
+                    (r, p_err, z_err, cost, jac) = at(&x);
                     lambda = 1e-3;
                     continue;
                 }

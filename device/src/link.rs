@@ -153,15 +153,7 @@ impl UdpTransport {
     /// # Errors
     /// [`LinkError::Open`] naming the addresses.
     pub fn open(local: SocketAddr, peer: SocketAddr) -> Result<Self, LinkError> {
-        let open = || -> std::io::Result<UdpSocket> {
-            let s = UdpSocket::bind(local)?;
-            s.set_nonblocking(true)?;
-            Ok(s)
-        };
-        let socket = open().map_err(|source| LinkError::Open {
-            what: format!("UDP {local} -> {peer}"),
-            source,
-        })?;
+        let socket = nonblocking_udp(local, &format!("UDP {local} -> {peer}"))?;
         Ok(Self { socket, peer })
     }
 }
@@ -200,6 +192,19 @@ impl Transport for UdpTransport {
     fn describe(&self) -> String {
         format!("UDP {}", self.peer)
     }
+}
+
+/// A UDP socket bound to `addr`, non-blocking; `what` names it in errors.
+pub(crate) fn nonblocking_udp(addr: SocketAddr, what: &str) -> Result<UdpSocket, LinkError> {
+    let open = || -> std::io::Result<UdpSocket> {
+        let s = UdpSocket::bind(addr)?;
+        s.set_nonblocking(true)?;
+        Ok(s)
+    };
+    open().map_err(|source| LinkError::Open {
+        what: what.to_owned(),
+        source,
+    })
 }
 
 /// Link faults to inject, each a probability per frame.

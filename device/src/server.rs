@@ -53,15 +53,7 @@ impl UdpUnitPort {
     /// # Errors
     /// [`LinkError::Open`] naming the address.
     pub fn bind(addr: SocketAddr) -> Result<Self, LinkError> {
-        let open = || -> std::io::Result<UdpSocket> {
-            let s = UdpSocket::bind(addr)?;
-            s.set_nonblocking(true)?;
-            Ok(s)
-        };
-        let socket = open().map_err(|source| LinkError::Open {
-            what: format!("UDP {addr}"),
-            source,
-        })?;
+        let socket = crate::link::nonblocking_udp(addr, &format!("UDP {addr}"))?;
         Ok(Self { socket, peer: None })
     }
 

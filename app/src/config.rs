@@ -14,6 +14,14 @@
 //! [control]
 //! rate_hz = 1000
 //!
+//! [gamepad]                   # optional; these are the defaults
+//! deadman = ["LeftTrigger", "South"]   # any of them held
+//! clutch = "RightTrigger"
+//! advance = "RightTrigger2"
+//! retract = "LeftTrigger2"
+//! toggle_segment = "North"
+//! estop = "Select"
+//!
 //! [joystick]                  # optional: the wireless control unit
 //! listen = "0.0.0.0:5006"
 //! device_id = 1
@@ -51,6 +59,7 @@ pub struct DeviceConfig {
     pub unit_serial: Option<String>,
     pub rate_hz: f64,
     pub joystick: Option<JoystickConfig>,
+    pub gamepad: GamepadMapping,
 }
 
 impl Default for DeviceConfig {
@@ -61,8 +70,67 @@ impl Default for DeviceConfig {
             unit_serial: None,
             rate_hz: 1000.0,
             joystick: None,
+            gamepad: GamepadMapping::default(),
         }
     }
+}
+
+/// Gamepad buttons (gilrs names: South, East, North, West, LeftTrigger,
+/// LeftTrigger2, RightTrigger, RightTrigger2, Select, Start, Mode,
+/// LeftThumb, RightThumb, DPadUp, DPadDown, DPadLeft, DPadRight).
+#[derive(Debug, Clone, PartialEq)]
+pub struct GamepadMapping {
+    pub deadman: Vec<gilrs::Button>,
+    pub clutch: gilrs::Button,
+    pub advance: gilrs::Button,
+    pub retract: gilrs::Button,
+    pub toggle_segment: gilrs::Button,
+    pub estop: gilrs::Button,
+}
+
+impl Default for GamepadMapping {
+    fn default() -> Self {
+        use gilrs::Button as B;
+        Self {
+            deadman: vec![B::LeftTrigger, B::South],
+            clutch: B::RightTrigger,
+            advance: B::RightTrigger2,
+            retract: B::LeftTrigger2,
+            toggle_segment: B::North,
+            estop: B::Select,
+        }
+    }
+}
+
+fn button(file: &str, name: &str, text: &str) -> Result<gilrs::Button, String> {
+    use gilrs::Button as B;
+    Ok(match text {
+        "South" => B::South,
+        "East" => B::East,
+        "North" => B::North,
+        "West" => B::West,
+        "LeftTrigger" => B::LeftTrigger,
+        "LeftTrigger2" => B::LeftTrigger2,
+        "RightTrigger" => B::RightTrigger,
+        "RightTrigger2" => B::RightTrigger2,
+        "Select" => B::Select,
+        "Start" => B::Start,
+        "Mode" => B::Mode,
+        "LeftThumb" => B::LeftThumb,
+        "RightThumb" => B::RightThumb,
+        "DPadUp" => B::DPadUp,
+        "DPadDown" => B::DPadDown,
+        "DPadLeft" => B::DPadLeft,
+        "DPadRight" => B::DPadRight,
+        other => {
+            return Err(field(
+                file,
+                name,
+                format!("{other:?}"),
+                "a gilrs button name: South, East, North, West, LeftTrigger, LeftTrigger2, RightTrigger, RightTrigger2, Select, Start, Mode, LeftThumb, RightThumb, DPadUp, DPadDown, DPadLeft, DPadRight",
+            ));
+        }
+    })
 }
 
 #[derive(Deserialize)]
@@ -73,6 +141,25 @@ struct Raw {
     control: Option<RawControl>,
     #[serde(default)]
     joystick: Option<RawJoystick>,
+    #[serde(default)]
+    gamepad: Option<RawGamepad>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawGamepad {
+    #[serde(default)]
+    deadman: Option<Vec<String>>,
+    #[serde(default)]
+    clutch: Option<String>,
+    #[serde(default)]
+    advance: Option<String>,
+    #[serde(default)]
+    retract: Option<String>,
+    #[serde(default)]
+    toggle_segment: Option<String>,
+    #[serde(default)]
+    estop: Option<String>,
 }
 
 #[derive(Deserialize)]
@@ -177,11 +264,32 @@ impl DeviceConfig {
                     .map_err(|e| field(file, "joystick.pairing_key", "(hidden)", &e))?,
             }),
         };
+        let mut gamepad = GamepadMapping::default();
+        if let Some(g) = raw.gamepad {
+            if let Some(list) = g.deadman {
+                if list.is_empty() {
+                    return Err(field(file, "gamepad.deadman", "[]", "at least one button"));
+                }
+                gamepad.deadman = list.iter().map(|b| button(file, "gamepad.deadman", b)).collect::<Result<_, _>>()?;
+            }
+            for (slot, value, name) in [
+                (&mut gamepad.clutch, g.clutch, "gamepad.clutch"),
+                (&mut gamepad.advance, g.advance, "gamepad.advance"),
+                (&mut gamepad.retract, g.retract, "gamepad.retract"),
+                (&mut gamepad.toggle_segment, g.toggle_segment, "gamepad.toggle_segment"),
+                (&mut gamepad.estop, g.estop, "gamepad.estop"),
+            ] {
+                if let Some(v) = value {
+                    *slot = button(file, name, &v)?;
+                }
+            }
+        }
         Ok(Self {
             transport,
             unit_serial: d.unit_serial.clone(),
             rate_hz,
             joystick,
+            gamepad,
         })
     }
 
@@ -229,6 +337,20 @@ mod tests {
         )
         .unwrap();
         assert_eq!(c.joystick.unwrap().device_id, 3);
+    }
+
+    #[test]
+    fn gamepad_mapping() {
+        let c = DeviceConfig::from_toml_str(
+            "a.toml",
+            "[device]\ntransport = \"sim\"\n[gamepad]\ndeadman = [\"East\"]\nestop = \"Start\"\n",
+        )
+        .unwrap();
+        assert_eq!(c.gamepad.deadman, vec![gilrs::Button::East]);
+        assert_eq!(c.gamepad.estop, gilrs::Button::Start);
+        assert_eq!(c.gamepad.clutch, GamepadMapping::default().clutch);
+        let e = DeviceConfig::from_toml_str("a.toml", "[device]\ntransport = \"sim\"\n[gamepad]\nclutch = \"Trigger\"\n").unwrap_err();
+        assert!(e.contains("gamepad.clutch") && e.contains("Trigger"), "{e}");
     }
 
     #[test]

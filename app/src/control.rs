@@ -66,6 +66,8 @@ pub struct InputSample {
     pub clutch: bool,
     /// A segment selection switch's position, where the device has one.
     pub segment: Option<SegmentSel>,
+    /// A segment toggle button was pressed (once per press).
+    pub toggle_segment: bool,
     /// The device's e-stop button.
     pub estop: bool,
 }
@@ -83,6 +85,7 @@ impl InputSample {
             deadman: false,
             clutch: false,
             segment: None,
+            toggle_segment: false,
             estop: false,
         }
     }
@@ -264,6 +267,8 @@ pub struct Controller {
     latency_counted_us: Option<u64>,
     /// The unit serial number the configuration expects.
     expected_serial: Option<String>,
+    /// The sample whose segment toggle was taken.
+    last_toggle_us: Option<u64>,
     wrong_unit: bool,
 }
 
@@ -335,6 +340,7 @@ impl Controller {
             stats_cache: std::cell::Cell::new((0, LoopStats::default())),
             latency_counted_us: None,
             expected_serial: None,
+            last_toggle_us: None,
             wrong_unit: false,
         };
         c.say(0, Severity::Info, format!("Console started on {}.", c.device.link().describe()));
@@ -481,6 +487,10 @@ impl Controller {
             }
             if s.estop && !self.device.snapshot().estop {
                 self.handle(now_us, Intent::EStop);
+            }
+            if s.toggle_segment && self.last_toggle_us != Some(s.t_us) {
+                self.last_toggle_us = Some(s.t_us);
+                self.handle(now_us, Intent::ToggleSegment);
             }
             if let Some(seg) = s.segment
                 && seg != self.segment

@@ -96,6 +96,7 @@ impl ConsoleApp {
                 deadman: i.key_down(egui::Key::Space) || self.deadman_button,
                 clutch: i.modifiers.shift,
                 segment: None,
+                toggle_segment: false,
                 estop: false,
             };
             let mut intents = Vec::new();
@@ -594,7 +595,7 @@ pub fn run(opts: Options) -> ExitCode {
     };
     let mut controller = Controller::new(device, cfg, demo);
     controller.expect_unit(opts.device.unit_serial.clone());
-    let mut pollers: Vec<Box<dyn control::InputPoller>> = crate::input::gamepad_poller().into_iter().collect();
+    let mut pollers: Vec<Box<dyn control::InputPoller>> = crate::input::gamepad_poller(opts.device.gamepad.clone()).into_iter().collect();
     if let Some(j) = &opts.device.joystick {
         match crate::input::JoystickPoller::bind(j) {
             Ok(p) => pollers.push(Box::new(p)),

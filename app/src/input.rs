@@ -5,12 +5,14 @@ use crate::control::{InputPoller, InputSample, InputSource, SegmentSel, Severity
 use dissector_device::joystick::{JoystickLink, JoystickReceiver, SegmentSwitch, button};
 use gilrs::{Axis, Button, EventType, Gilrs};
 
-/// A gamepad: left stick = stick, right/left trigger = advance/retract,
-/// L1 (or A) held = deadman, R1 = clutch. A gamepad unplugged mid-move
+/// A gamepad: left stick = stick; the buttons as the configuration maps
+/// them ([`crate::config::GamepadMapping`]). A gamepad unplugged mid-move
 /// releases the deadman at once.
 pub struct GamepadPoller {
     gilrs: Gilrs,
     active: Option<gilrs::GamepadId>,
+    map: crate::config::GamepadMapping,
+    toggle_pending: bool,
 }
 
 impl InputPoller for GamepadPoller {
@@ -28,6 +30,7 @@ impl InputPoller for GamepadPoller {
                         log(Severity::Warning, "Gamepad disconnected: motion stopped (deadman released).".into());
                     }
                 }
+                EventType::ButtonPressed(b, _) if Some(ev.id) == self.active && b == self.map.toggle_segment => self.toggle_pending = true,
                 _ => {
                     self.active.get_or_insert(ev.id);
                 }
@@ -35,27 +38,37 @@ impl InputPoller for GamepadPoller {
         }
         let id = self.active?;
         let pad = self.gilrs.connected_gamepad(id)?;
-        let deadman = pad.is_pressed(Button::LeftTrigger) || pad.is_pressed(Button::South);
-        Some(InputSample {
+        let value = |b: Button| {
+            pad.button_data(b)
+                .map_or(if pad.is_pressed(b) { 1.0 } else { 0.0 }, |d| f64::from(d.value()))
+        };
+        let sample = InputSample {
             t_us: now_us,
             source: InputSource::Gamepad,
             x: f64::from(pad.value(Axis::LeftStickX)),
             y: f64::from(pad.value(Axis::LeftStickY)),
-            advance: pad.button_data(Button::RightTrigger2).map_or(0.0, |b| f64::from(b.value())),
-            retract: pad.button_data(Button::LeftTrigger2).map_or(0.0, |b| f64::from(b.value())),
-            deadman,
-            clutch: pad.is_pressed(Button::RightTrigger),
+            advance: value(self.map.advance),
+            retract: value(self.map.retract),
+            deadman: self.map.deadman.iter().any(|&b| pad.is_pressed(b)),
+            clutch: pad.is_pressed(self.map.clutch),
             segment: None,
-            estop: false,
-        })
+            toggle_segment: std::mem::take(&mut self.toggle_pending),
+            estop: pad.is_pressed(self.map.estop),
+        };
+        Some(sample)
     }
 }
 
 /// The gamepad poller, when the gamepad library starts (it does with no
 /// gamepad plugged in; it fails without the input subsystem).
-pub fn gamepad_poller() -> Option<Box<dyn InputPoller>> {
+pub fn gamepad_poller(map: crate::config::GamepadMapping) -> Option<Box<dyn InputPoller>> {
     match Gilrs::new() {
-        Ok(gilrs) => Some(Box::new(GamepadPoller { gilrs, active: None })),
+        Ok(gilrs) => Some(Box::new(GamepadPoller {
+            gilrs,
+            active: None,
+            map,
+            toggle_pending: false,
+        })),
         Err(e) => {
             eprintln!("dissector-console: no gamepad support: {e}");
             None
@@ -111,6 +124,7 @@ impl InputPoller for JoystickPoller {
                 SegmentSwitch::Proximal => SegmentSel::Proximal,
                 SegmentSwitch::Distal => SegmentSel::Distal,
             }),
+            toggle_segment: false,
             estop: s.pressed(button::ESTOP),
         })
     }

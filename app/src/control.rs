@@ -267,6 +267,9 @@ pub struct Controller {
     latency_counted_us: Option<u64>,
     /// The unit serial number the configuration expects.
     expected_serial: Option<String>,
+    /// Wall time of the last device tick (diagnostics only; nothing is
+    /// decided on it).
+    last_device_us: f64,
     /// The sample whose segment toggle was taken.
     last_toggle_us: Option<u64>,
     wrong_unit: bool,
@@ -341,6 +344,7 @@ impl Controller {
             latency_counted_us: None,
             expected_serial: None,
             last_toggle_us: None,
+            last_device_us: 0.0,
             wrong_unit: false,
         };
         c.say(0, Severity::Info, format!("Console started on {}.", c.device.link().describe()));
@@ -529,7 +533,9 @@ impl Controller {
             }
             _ => None,
         };
+        let device_began = std::time::Instant::now();
         let d = self.device.tick(now_us, goal.as_ref());
+        self.last_device_us = device_began.elapsed().as_secs_f64() * 1e6;
         // the unit must be the configured one
         if let (Some(want), Some(unit)) = (&self.expected_serial, &d.unit)
             && &unit.serial != want
@@ -904,20 +910,38 @@ pub fn spawn(mut controller: Controller, mut pollers: Vec<Box<dyn InputPoller>>,
                     }
                 }
                 controller.set_external_input(sample);
+                let tick_began = Instant::now();
                 controller.tick(now_us);
+                let tick_us = tick_began.elapsed().as_secs_f64() * 1e6;
                 if let Some(inp) = controller.take_new_input() {
                     let handed_us = start.elapsed().as_micros() as u64;
                     controller.record_latency(handed_us.saturating_sub(inp.t_us) as f64);
                 }
-                // the screen needs a few hundred snapshots a second, not a thousand
+                // The screen needs a few hundred snapshots a second, not a
+                // thousand. Never wait for the reader: if it holds the slot
+                // (it may have been preempted meanwhile), publish next tick.
+                let publish_began = Instant::now();
                 if now_us.saturating_sub(last_publish_us) >= 4_000 {
-                    last_publish_us = now_us;
                     let snap = Arc::new(controller.snapshot(now_us));
-                    if let Ok(mut slot) = shared2.lock() {
+                    if let Ok(mut slot) = shared2.try_lock() {
                         *slot = Some(snap);
+                        last_publish_us = now_us;
                     }
                 }
-                controller.record_work(began.elapsed().as_secs_f64() * 1e6);
+                let publish_us = publish_began.elapsed().as_secs_f64() * 1e6;
+                let work_us = began.elapsed().as_secs_f64() * 1e6;
+                if work_us > period.as_secs_f64() * 1e6 {
+                    controller.say(
+                        now_us,
+                        Severity::Warning,
+                        format!(
+                            "Control iteration took {work_us:.0} µs (tick {tick_us:.0} of which device {:.0}, snapshot {publish_us:.0}, inputs and intents {:.0}).",
+                            controller.last_device_us,
+                            work_us - tick_us - publish_us
+                        ),
+                    );
+                }
+                controller.record_work(work_us);
                 next += period;
                 let now = Instant::now();
                 if next > now {

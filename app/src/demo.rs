@@ -106,6 +106,7 @@ pub fn run(args: DemoArgs) -> ExitCode {
         "input_to_command_us": { "p50": st.latency_p50_us, "p99": st.latency_p99_us, "max": st.latency_max_us },
         "drives_enabled": s.device.enabled,
         "faults": faults,
+        "warnings": s.log.iter().filter(|l| l.severity != Severity::Info).map(|l| l.text.clone()).collect::<Vec<_>>(),
         "ik_status": s.ik_status.map(|x| format!("{x:?}")),
     });
     println!("{doc}");

@@ -346,6 +346,13 @@ impl eframe::App for ConsoleApp {
                     st.late_ticks,
                     st.jitter_p99_us
                 );
+                if let Some(w) = self
+                    .last
+                    .as_ref()
+                    .and_then(|s| s.log.iter().rev().find(|l| l.severity != Severity::Info))
+                {
+                    eprintln!("dissector-console: last warning at {:.1} s: {}", w.t_us as f64 * 1e-6, w.text);
+                }
                 *since = Instant::now();
                 *n = 0;
             }

@@ -35,6 +35,9 @@ pub struct ConsoleApp {
     ui_ms: f64,
     /// The on-screen deadman button is held.
     deadman_button: bool,
+    /// The workspace boundary in (r, z), computed once in the background.
+    outline: Arc<std::sync::OnceLock<Vec<[(f64, f64); 2]>>>,
+    show_workspace: bool,
     /// Frame counting for `--frame-stats`: (window start, frames in it).
     frame_stats: Option<(Instant, u32)>,
 }
@@ -62,7 +65,25 @@ impl ConsoleApp {
             ui_ms: 0.0,
             deadman_button: false,
             frame_stats: None,
+            outline: Arc::default(),
+            show_workspace: false,
         }
+    }
+
+    /// Starts computing the workspace boundary on its own thread (it takes
+    /// about a second; the view shows it once ready).
+    fn start_outline(&self) {
+        let (robot, slot) = (self.robot.clone(), self.outline.clone());
+        let _ = std::thread::Builder::new().name("workspace".into()).spawn(move || {
+            let opts = dissector_core::workspace::WorkspaceOptions {
+                samples_per_axis: 12,
+                cell_mm: 0.5,
+            };
+            // a partial phi_p range has no solid of revolution to draw
+            if let Ok(o) = dissector_core::workspace::workspace_outline(&robot, &opts) {
+                let _ = slot.set(o);
+            }
+        });
     }
 
     /// Print the frame rate every 10 s (`--frame-stats`).
@@ -238,6 +259,20 @@ impl ConsoleApp {
         }
         if let Some(t) = s.target_in_base {
             scene.marker(t, 2.5, [1.0, 0.3, 0.9, 1.0]);
+        }
+        if self.show_workspace {
+            if let Some(outline) = self.outline.get() {
+                // the (r, z) boundary revolved: twelve meridians
+                let c = [0.45, 0.8, 0.55, 0.35];
+                for k in 0..12 {
+                    let a = f64::from(k) / 12.0 * std::f64::consts::TAU;
+                    let (ca, sa) = (a.cos(), a.sin());
+                    for seg in outline {
+                        let p = |(r, z): (f64, f64)| nalgebra::Point3::new(r * ca, r * sa, z);
+                        scene.line(p(seg[0]), p(seg[1]), c);
+                    }
+                }
+            }
         }
         scene
     }
@@ -457,6 +492,9 @@ impl ConsoleApp {
             self.control.send(Intent::Tour(tour));
         }
         ui.checkbox(&mut self.show_ghost, "Measured shape (ghost)");
+        if ui.checkbox(&mut self.show_workspace, "Workspace boundary").changed() && self.show_workspace && self.outline.get().is_none() {
+            self.start_outline();
+        }
         ui.add_space(6.0);
         let estop = egui::Button::new(RichText::new("E-STOP  (Esc)").size(26.0).strong().color(Color32::WHITE))
             .fill(RED)

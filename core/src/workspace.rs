@@ -131,11 +131,8 @@ fn lin(r: crate::config::Range, n: usize, k: usize) -> f64 {
     }
 }
 
-/// The volume for one sampling.
-///
-/// # Errors
-/// [`WorkspaceError`] for a partial `phi_p` range or options out of range.
-pub fn workspace_volume(robot: &Robot, opts: &WorkspaceOptions) -> Result<WorkspaceVolume, WorkspaceError> {
+/// The reached cells of the `(r, z)` half-plane, and the FK evaluations it took.
+fn rasterize(robot: &Robot, opts: &WorkspaceOptions) -> Result<(Raster, u64), WorkspaceError> {
     let jr = &robot.joints;
     let width = jr.phi_p_rad.width();
     if width < 2.0 * PI - 1e-9 {
@@ -258,6 +255,16 @@ pub fn workspace_volume(robot: &Robot, opts: &WorkspaceOptions) -> Result<Worksp
         }
     }
 
+    Ok((raster, samples))
+}
+
+/// The volume for one sampling.
+///
+/// # Errors
+/// [`WorkspaceError`] for a partial `phi_p` range or options out of range.
+pub fn workspace_volume(robot: &Robot, opts: &WorkspaceOptions) -> Result<WorkspaceVolume, WorkspaceError> {
+    let (raster, samples) = rasterize(robot, opts)?;
+    let (nr, nz, cell, n) = (raster.nr, raster.nz, raster.cell, opts.samples_per_axis);
     let mut volume_mm3 = 0.0;
     let mut cells = 0u64;
     for i in 0..nr {
@@ -273,6 +280,42 @@ pub fn workspace_volume(robot: &Robot, opts: &WorkspaceOptions) -> Result<Worksp
         samples_per_axis: n,
         cells,
     })
+}
+
+/// The boundary of the reachable `(r, z)` region, as cell-edge segments
+/// `[(r, z), (r, z)]` in mm: revolved about base z, it is the workspace's
+/// surface (for drawing).
+///
+/// # Errors
+/// As [`workspace_volume`].
+pub fn workspace_outline(robot: &Robot, opts: &WorkspaceOptions) -> Result<Vec<[(f64, f64); 2]>, WorkspaceError> {
+    let (r, _) = rasterize(robot, opts)?;
+    let hit = |i: isize, j: isize| i >= 0 && j >= 0 && (i as usize) < r.nr && (j as usize) < r.nz && r.hit[i as usize * r.nz + j as usize];
+    let mut out = Vec::new();
+    let (c, z0) = (r.cell, r.z0);
+    for i in 0..r.nr as isize {
+        for j in 0..r.nz as isize {
+            if !hit(i, j) {
+                continue;
+            }
+            let (r0, r1) = (i as f64 * c, (i + 1) as f64 * c);
+            let (za, zb) = (z0 + j as f64 * c, z0 + (j + 1) as f64 * c);
+            // r = 0 is the axis, not a boundary
+            if i > 0 && !hit(i - 1, j) {
+                out.push([(r0, za), (r0, zb)]);
+            }
+            if !hit(i + 1, j) {
+                out.push([(r1, za), (r1, zb)]);
+            }
+            if !hit(i, j - 1) {
+                out.push([(r0, za), (r1, za)]);
+            }
+            if !hit(i, j + 1) {
+                out.push([(r0, zb), (r1, zb)]);
+            }
+        }
+    }
+    Ok(out)
 }
 
 /// The volume at `opts` and at twice the samples per axis and half the cell.
@@ -323,6 +366,27 @@ mod tests {
         s.fill([(5.0, 0.0), (15.0, 0.0), (5.0, 10.0)]);
         let area: f64 = s.hit.iter().filter(|&&h| h).count() as f64 * 0.01;
         assert!((area - 100.0).abs() < 2.0, "{area}");
+    }
+
+    #[test]
+    fn the_outline_closes_around_the_straight_reach() {
+        let r = Robot::default();
+        let o = workspace_outline(
+            &r,
+            &WorkspaceOptions {
+                samples_per_axis: 6,
+                cell_mm: 0.5,
+            },
+        )
+        .unwrap();
+        assert!(!o.is_empty());
+        // the farthest point along the axis: q_p max + q_d max + L_p + L_d = 70 mm
+        let top = o.iter().flat_map(|s| [s[0].1, s[1].1]).fold(f64::MIN, f64::max);
+        assert!((top - 70.0).abs() <= 0.5, "{top}");
+        // every segment lies on a cell edge
+        for s in &o {
+            assert!(s[0].0 == s[1].0 || s[0].1 == s[1].1);
+        }
     }
 
     #[test]

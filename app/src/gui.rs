@@ -36,7 +36,7 @@ pub struct ConsoleApp {
     /// The on-screen deadman button is held.
     deadman_button: bool,
     /// The workspace boundary in (r, z), computed once in the background.
-    outline: Arc<std::sync::OnceLock<Vec<[(f64, f64); 2]>>>,
+    outline: Arc<std::sync::OnceLock<Vec<dissector_core::workspace::OutlineSegment>>>,
     show_workspace: bool,
     /// Frame counting for `--frame-stats`: (window start, frames in it).
     frame_stats: Option<(Instant, u32)>,
@@ -260,17 +260,15 @@ impl ConsoleApp {
         if let Some(t) = s.target_in_base {
             scene.marker(t, 2.5, [1.0, 0.3, 0.9, 1.0]);
         }
-        if self.show_workspace {
-            if let Some(outline) = self.outline.get() {
-                // the (r, z) boundary revolved: twelve meridians
-                let c = [0.45, 0.8, 0.55, 0.35];
-                for k in 0..12 {
-                    let a = f64::from(k) / 12.0 * std::f64::consts::TAU;
-                    let (ca, sa) = (a.cos(), a.sin());
-                    for seg in outline {
-                        let p = |(r, z): (f64, f64)| nalgebra::Point3::new(r * ca, r * sa, z);
-                        scene.line(p(seg[0]), p(seg[1]), c);
-                    }
+        if let Some(outline) = self.outline.get().filter(|_| self.show_workspace) {
+            // the (r, z) boundary revolved: twelve meridians
+            let c = [0.45, 0.8, 0.55, 0.35];
+            for k in 0..12 {
+                let a = f64::from(k) / 12.0 * std::f64::consts::TAU;
+                let (ca, sa) = (a.cos(), a.sin());
+                for seg in outline {
+                    let p = |(r, z): (f64, f64)| nalgebra::Point3::new(r * ca, r * sa, z);
+                    scene.line(p(seg[0]), p(seg[1]), c);
                 }
             }
         }

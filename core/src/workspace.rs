@@ -282,13 +282,16 @@ pub fn workspace_volume(robot: &Robot, opts: &WorkspaceOptions) -> Result<Worksp
     })
 }
 
+/// One edge of the workspace outline: two `(r, z)` points, mm.
+pub type OutlineSegment = [(f64, f64); 2];
+
 /// The boundary of the reachable `(r, z)` region, as cell-edge segments
 /// `[(r, z), (r, z)]` in mm: revolved about base z, it is the workspace's
 /// surface (for drawing).
 ///
 /// # Errors
 /// As [`workspace_volume`].
-pub fn workspace_outline(robot: &Robot, opts: &WorkspaceOptions) -> Result<Vec<[(f64, f64); 2]>, WorkspaceError> {
+pub fn workspace_outline(robot: &Robot, opts: &WorkspaceOptions) -> Result<Vec<OutlineSegment>, WorkspaceError> {
     let (r, _) = rasterize(robot, opts)?;
     let hit = |i: isize, j: isize| i >= 0 && j >= 0 && (i as usize) < r.nr && (j as usize) < r.nz && r.hit[i as usize * r.nz + j as usize];
     let mut out = Vec::new();

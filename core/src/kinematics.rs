@@ -390,18 +390,19 @@ impl Robot {
         let theta_p = chain.theta_p;
         let s_p = prox.backbone_length_mm(theta_p);
         let mut pieces: [(Piece, Section); 5] = [(Piece::Straight(0.0), Section::Tool); 5];
+        // shaft exit and proximal arc, then the distal part of each region
+        pieces[0] = (Piece::Straight(joints.q_p_mm), Section::Proximal);
+        pieces[1] = (
+            Piece::Arc {
+                phi: joints.phi_p_rad,
+                theta: theta_p,
+                s: s_p,
+            },
+            Section::Proximal,
+        );
         let np;
         if chain.nested {
             let n = Nested::new(prox, dist, theta_p, joints.q_d_mm);
-            pieces[0] = (Piece::Straight(joints.q_p_mm), Section::Proximal);
-            pieces[1] = (
-                Piece::Arc {
-                    phi: joints.phi_p_rad,
-                    theta: theta_p,
-                    s: s_p,
-                },
-                Section::Proximal,
-            );
             pieces[2] = (
                 Piece::Arc {
                     phi: 0.0,
@@ -414,15 +415,6 @@ impl Robot {
             np = 4;
         } else {
             let theta_d = chain.theta_d;
-            pieces[0] = (Piece::Straight(joints.q_p_mm), Section::Proximal);
-            pieces[1] = (
-                Piece::Arc {
-                    phi: joints.phi_p_rad,
-                    theta: theta_p,
-                    s: s_p,
-                },
-                Section::Proximal,
-            );
             pieces[2] = (Piece::Straight(joints.q_d_mm), Section::Distal);
             pieces[3] = (
                 Piece::Arc {

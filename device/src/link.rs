@@ -177,12 +177,7 @@ impl Transport for UdpTransport {
             match self.socket.recv_from(&mut d) {
                 Ok((n, from)) if from == self.peer => buf.extend_from_slice(&d[..n]),
                 Ok(_) => {} // not our unit
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        ErrorKind::WouldBlock | ErrorKind::ConnectionRefused | ErrorKind::Interrupted
-                    ) =>
-                {
+                Err(e) if crate::link::nothing_now(&e) => {
                     return Ok(());
                 }
                 Err(e) => return Err(e.into()),
@@ -192,6 +187,15 @@ impl Transport for UdpTransport {
     fn describe(&self) -> String {
         format!("UDP {}", self.peer)
     }
+}
+
+/// An error that only means "nothing more to read now" on a non-blocking
+/// socket (or an ICMP refusal from a peer not yet listening).
+pub(crate) fn nothing_now(e: &std::io::Error) -> bool {
+    matches!(
+        e.kind(),
+        ErrorKind::WouldBlock | ErrorKind::ConnectionRefused | ErrorKind::Interrupted
+    )
 }
 
 /// A UDP socket bound to `addr`, non-blocking; `what` names it in errors.

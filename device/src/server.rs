@@ -75,12 +75,7 @@ impl UnitPort for UdpUnitPort {
                     self.peer = Some(from);
                     buf.extend_from_slice(&d[..n]);
                 }
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        ErrorKind::WouldBlock | ErrorKind::ConnectionRefused | ErrorKind::Interrupted
-                    ) =>
-                {
+                Err(e) if crate::link::nothing_now(&e) => {
                     return Ok(());
                 }
                 Err(e) => return Err(e.into()),

@@ -489,7 +489,7 @@ impl Controller {
             if now_us.saturating_sub(s.t_us) > self.cfg.input_timeout_us {
                 continue;
             }
-            if s.estop && !self.device.snapshot().estop {
+            if s.estop && !self.device.is_estopped() {
                 self.handle(now_us, Intent::EStop);
             }
             if s.toggle_segment && self.last_toggle_us != Some(s.t_us) {
@@ -511,7 +511,7 @@ impl Controller {
             && self.tour.is_none()
             && let Some(idle) = self.cfg.tour_after_idle_us
             && now_us.saturating_sub(self.last_input_us) >= idle
-            && self.device.snapshot().enabled
+            && self.device.is_enabled()
         {
             self.tour = Some(Tour::new(now_us));
             self.mode = Mode::Tip;
@@ -523,8 +523,7 @@ impl Controller {
             );
         }
 
-        let snap = self.device.snapshot();
-        let base = snap.commanded.or(snap.measured);
+        let base = self.device.joints();
         let goal = match (base, input, &self.tour) {
             (Some(base), Some(inp), _) => Some(self.map_input(&inp, &base, dt_s)),
             (Some(base), None, Some(tour)) => {

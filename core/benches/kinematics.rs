@@ -5,10 +5,13 @@
 //! groups, then prints per-solve percentiles (criterion reports batch
 //! statistics; a control loop cares about the tail of single solves).
 
+// The tests' seeded generator and joint sampler.
+#[path = "../tests/common/mod.rs"]
+mod common;
+
 use criterion::Criterion;
 use dissector_core::paths::circle;
 use dissector_core::{IkSolver, IkTarget, Joints, Robot};
-use nalgebra::Unit;
 use std::hint::black_box;
 use std::time::Instant;
 
@@ -27,42 +30,16 @@ fn tick_path(robot: &Robot) -> Vec<IkTarget> {
                 phi_d_rad: 0.6 * (3.0 * t).sin(),
             });
             let f = robot.forward(&j);
-            IkTarget {
-                tip_in_base: f.tip_in_base(),
-                z_in_base: Some(Unit::new_normalize(f.tip_z_in_base())),
-            }
+            IkTarget::from_forward(&f, true)
         })
         .collect()
 }
 
 /// Random reachable poses (FK of random in-range joints), fixed generator.
 fn random_targets(robot: &Robot, n: usize) -> Vec<IkTarget> {
-    let mut s = 0x5EED_u64;
-    let mut unit = move || {
-        s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = s;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    };
-    let r = robot.joints;
+    let mut rng = common::SplitMix(0x5EED);
     (0..n)
-        .map(|_| {
-            let mut pick = |g: dissector_core::Range| g.min + unit() * g.width();
-            let j = robot.in_force(&Joints {
-                q_p_mm: pick(r.q_p_mm),
-                d_p_mm: pick(r.d_p_mm),
-                phi_p_rad: pick(r.phi_p_rad),
-                q_d_mm: pick(r.q_d_mm),
-                d_d_mm: pick(r.d_d_mm),
-                phi_d_rad: pick(r.phi_d_rad),
-            });
-            let f = robot.forward(&j);
-            IkTarget {
-                tip_in_base: f.tip_in_base(),
-                z_in_base: Some(Unit::new_normalize(f.tip_z_in_base())),
-            }
-        })
+        .map(|_| IkTarget::from_forward(&robot.forward(&common::random_joints(robot, &mut rng)), true))
         .collect()
 }
 

@@ -42,6 +42,18 @@ pub struct IkTarget {
     pub z_in_base: Option<Unit<Vector3<f64>>>,
 }
 
+impl IkTarget {
+    /// The pose forward kinematics gives, with or without its direction: a
+    /// target known to be reachable.
+    #[must_use]
+    pub fn from_forward(f: &crate::Forward, with_direction: bool) -> Self {
+        Self {
+            tip_in_base: f.tip_in_base(),
+            z_in_base: with_direction.then(|| Unit::new_normalize(f.tip_z_in_base())),
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum IkStatus {
@@ -671,11 +683,7 @@ mod tests {
     use super::*;
 
     fn target_of(robot: &Robot, j: &Joints, with_dir: bool) -> IkTarget {
-        let f = robot.forward(j);
-        IkTarget {
-            tip_in_base: f.tip_in_base(),
-            z_in_base: with_dir.then(|| Unit::new_normalize(f.tip_z_in_base())),
-        }
+        IkTarget::from_forward(&robot.forward(j), with_dir)
     }
 
     #[test]

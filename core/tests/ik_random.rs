@@ -4,7 +4,6 @@
 mod common;
 use common::{SplitMix, check_in_range, random_joints};
 use dissector_core::{IkSolver, IkStatus, IkTarget, Joints, Robot};
-use nalgebra::Unit;
 
 #[test]
 fn ten_thousand_random_targets() {
@@ -28,10 +27,7 @@ fn ten_thousand_random_targets() {
     for _ in 0..n {
         let j = random_joints(&robot, &mut rng);
         let f = robot.forward(&j);
-        let t = IkTarget {
-            tip_in_base: f.tip_in_base(),
-            z_in_base: Some(Unit::new_normalize(f.tip_z_in_base())),
-        };
+        let t = IkTarget::from_forward(&f, true);
         let s = ik.solve(&t, Some(&seed));
         check_in_range(&robot, &s.joints).unwrap();
         assert!(s.p_err_mm.is_finite() && s.z_err.unwrap().is_finite());

@@ -4,7 +4,7 @@ mod common;
 use common::check_in_range;
 use dissector_core::kinematics::joint;
 use dissector_core::{IkSolver, IkStatus, IkTarget, Joints, Robot};
-use nalgebra::{Unit, Vector6};
+use nalgebra::Vector6;
 use proptest::prelude::*;
 
 fn robot() -> Robot {
@@ -42,10 +42,7 @@ proptest! {
         let r = robot();
         let ik = IkSolver::new(&r);
         let f = r.forward(&j);
-        let t = IkTarget {
-            tip_in_base: f.tip_in_base(),
-            z_in_base: with_dir.then(|| Unit::new_normalize(f.tip_z_in_base())),
-        };
+        let t = IkTarget::from_forward(&f, with_dir);
         let s = ik.solve(&t, None);
         prop_assert_eq!(s.status, IkStatus::Converged, "{:?}", s);
         check_in_range(&r, &s.joints).map_err(TestCaseError::fail)?;

@@ -407,6 +407,24 @@ impl<T: Transport> Device<T> {
         }))
     }
 
+    /// Drives wanted on (cheap; [`Device::snapshot`] copies everything).
+    #[must_use]
+    pub fn is_enabled(&self) -> bool {
+        self.want_enabled
+    }
+
+    /// The e-stop is latched.
+    #[must_use]
+    pub fn is_estopped(&self) -> bool {
+        self.estop
+    }
+
+    /// The joints last commanded, or else the measured ones.
+    #[must_use]
+    pub fn joints(&self) -> Option<Joints> {
+        self.commanded.map(|c| Joints::from_vector(&c)).or(self.measured)
+    }
+
     #[must_use]
     pub fn snapshot(&self) -> DeviceSnapshot {
         DeviceSnapshot {

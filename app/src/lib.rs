@@ -5,6 +5,7 @@
 pub mod config;
 pub mod control;
 pub mod demo;
+pub mod endoscope;
 pub mod gui;
 pub mod input;
 pub mod joystick_cmd;

@@ -10,13 +10,15 @@
 //! - [`transmission`]: joints ↔ gear outputs ↔ motor angles ↔ encoder counts;
 //! - [`ik`]: inverse kinematics, bounded time, warm-started;
 //! - [`workspace`]: the task-space volume;
-//! - [`paths`]: the spiral and circle paths and the path-following report.
+//! - [`paths`]: the spiral and circle paths and the path-following report;
+//! - [`phantom`]: the vessel phantom of demo mode, clearances, ray casts.
 
 pub mod arc;
 pub mod config;
 pub mod ik;
 pub mod kinematics;
 pub mod paths;
+pub mod phantom;
 pub mod transmission;
 pub mod workspace;
 

@@ -1,0 +1,225 @@
+//! The simulated endoscope: a wgpu render of the vessel phantom from the tip
+//! camera (`shaders/endoscope.wgsl`). Knows wgpu and the phantom, no egui:
+//! the headless render test drives it directly.
+
+use crate::scene;
+use bytemuck::{Pod, Zeroable};
+use dissector_core::phantom::{MAX_VESSELS, Phantom};
+use nalgebra::{Isometry3, Vector3};
+
+pub const ENDOSCOPE_WGSL: &str = include_str!("../../shaders/endoscope.wgsl");
+pub const FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
+
+/// The simulated camera's optics and image.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EndoscopeSettings {
+    pub width_px: u32,
+    pub height_px: u32,
+    /// Vertical field of view, degrees.
+    pub fov_deg: f64,
+    /// Distance at which the tip light has fallen to half, mm.
+    pub light_falloff_mm: f64,
+}
+
+impl Default for EndoscopeSettings {
+    /// A 1.3 mm chip camera: 400 x 400 pixels, 90 degrees.
+    fn default() -> Self {
+        Self {
+            width_px: 400,
+            height_px: 400,
+            fov_deg: 90.0,
+            light_falloff_mm: 12.0,
+        }
+    }
+}
+
+impl EndoscopeSettings {
+    /// The image direction of a camera-frame point, as a pixel (x right, y
+    /// down), or `None` behind the camera.
+    #[must_use]
+    pub fn project(&self, p_in_camera: &Vector3<f64>) -> Option<(f64, f64)> {
+        if p_in_camera.z <= 1e-9 {
+            return None;
+        }
+        let tan_half = (self.fov_deg.to_radians() / 2.0).tan();
+        let aspect = f64::from(self.width_px) / f64::from(self.height_px);
+        // up = camera x, right = camera y
+        let ndc_x = p_in_camera.y / p_in_camera.z / (tan_half * aspect);
+        let ndc_y = p_in_camera.x / p_in_camera.z / tan_half;
+        Some((
+            (ndc_x + 1.0) * 0.5 * f64::from(self.width_px),
+            (1.0 - ndc_y) * 0.5 * f64::from(self.height_px),
+        ))
+    }
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+struct GpuVessel {
+    a: [f32; 4],
+    b: [f32; 4],
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+struct Uniforms {
+    cam_origin: [f32; 4],
+    cam_x: [f32; 4],
+    cam_y: [f32; 4],
+    cam_z: [f32; 4],
+    optics: [f32; 4],
+    image: [f32; 4],
+    clot: [f32; 4],
+    counts: [u32; 4],
+    vessels: [GpuVessel; MAX_VESSELS],
+}
+
+/// What the renderer draws: the lit image, or (for tests) each pixel's
+/// surface and distance.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Output {
+    Image,
+    /// r = surface id (0 none, 1 + k vessel k, 15 clot), g·256 + b = the
+    /// distance along the ray in 0.01 mm.
+    Geometry,
+}
+
+pub struct EndoscopeRenderer {
+    pipeline: wgpu::RenderPipeline,
+    uniforms: wgpu::Buffer,
+    bind_group: wgpu::BindGroup,
+    target: Option<(wgpu::Texture, wgpu::TextureView)>,
+}
+
+fn v4(v: &Vector3<f64>, w: f64) -> [f32; 4] {
+    [v.x as f32, v.y as f32, v.z as f32, w as f32]
+}
+
+impl EndoscopeRenderer {
+    #[must_use]
+    pub fn new(device: &wgpu::Device) -> Self {
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("endoscope.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(ENDOSCOPE_WGSL.into()),
+        });
+        let (bgl, uniforms, bind_group) = scene::uniform_binding(
+            device,
+            "endoscope uniforms",
+            std::mem::size_of::<Uniforms>() as u64,
+            wgpu::ShaderStages::FRAGMENT,
+        );
+        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("endoscope"),
+            bind_group_layouts: &[Some(&bgl)],
+            immediate_size: 0,
+        });
+        let pipeline = scene::fullscreen_pipeline(device, &layout, &module, FORMAT, "endoscope");
+        Self {
+            pipeline,
+            uniforms,
+            bind_group,
+            target: None,
+        }
+    }
+
+    /// Renders the view of a camera at `base_from_camera` (z the optical
+    /// axis, x image up) and submits it. Returns `true` when the target
+    /// texture was (re)created, so that a screen showing it must register
+    /// the new one.
+    pub fn render(
+        &mut self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        phantom: &Phantom,
+        base_from_camera: &Isometry3<f64>,
+        settings: &EndoscopeSettings,
+        output: Output,
+    ) -> bool {
+        let size = (settings.width_px.max(1), settings.height_px.max(1));
+        let recreated = self.target.as_ref().is_none_or(|(t, _)| (t.width(), t.height()) != size);
+        if recreated {
+            let tex = device.create_texture(&wgpu::TextureDescriptor {
+                label: Some("endoscope image"),
+                size: wgpu::Extent3d {
+                    width: size.0,
+                    height: size.1,
+                    depth_or_array_layers: 1,
+                },
+                mip_level_count: 1,
+                sample_count: 1,
+                dimension: wgpu::TextureDimension::D2,
+                format: FORMAT,
+                usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_SRC,
+                view_formats: &[],
+            });
+            let view = tex.create_view(&wgpu::TextureViewDescriptor::default());
+            self.target = Some((tex, view));
+        }
+        let r = base_from_camera.rotation;
+        let mut vessels = [GpuVessel::zeroed(); MAX_VESSELS];
+        for (g, v) in vessels.iter_mut().zip(&phantom.vessels) {
+            *g = GpuVessel {
+                a: v4(&v.from_in_base.coords, v.radius_mm),
+                b: v4(&v.to_in_base.coords, 0.0),
+            };
+        }
+        let u = Uniforms {
+            cam_origin: v4(&base_from_camera.translation.vector, 1.0),
+            cam_x: v4(&(r * Vector3::x()), 0.0),
+            cam_y: v4(&(r * Vector3::y()), 0.0),
+            cam_z: v4(&(r * Vector3::z()), 0.0),
+            optics: [
+                (settings.fov_deg.to_radians() / 2.0).tan() as f32,
+                size.0 as f32 / size.1 as f32,
+                settings.light_falloff_mm.max(0.1) as f32,
+                400.0,
+            ],
+            image: [
+                size.0 as f32,
+                size.1 as f32,
+                if output == Output::Geometry { 1.0 } else { 0.0 },
+                0.0,
+            ],
+            clot: phantom.clot.map_or([0.0; 4], |c| v4(&c.center_in_base.coords, c.radius_mm)),
+            counts: [phantom.vessels.len().min(MAX_VESSELS) as u32, 0, 0, 0],
+            vessels,
+        };
+        queue.write_buffer(&self.uniforms, 0, bytemuck::bytes_of(&u));
+        let (_, view) = self.target.as_ref().expect("just made");
+        let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("endoscope") });
+        {
+            let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
+                label: Some("endoscope"),
+                color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                    view,
+                    depth_slice: None,
+                    resolve_target: None,
+                    ops: wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(wgpu::Color::BLACK),
+                        store: wgpu::StoreOp::Store,
+                    },
+                })],
+                depth_stencil_attachment: None,
+                timestamp_writes: None,
+                occlusion_query_set: None,
+                multiview_mask: None,
+            });
+            pass.set_pipeline(&self.pipeline);
+            pass.set_bind_group(0, &self.bind_group, &[]);
+            pass.draw(0..3, 0..1);
+        }
+        queue.submit([enc.finish()]);
+        recreated
+    }
+
+    /// The last image.
+    #[must_use]
+    pub fn texture(&self) -> Option<&wgpu::Texture> {
+        self.target.as_ref().map(|(t, _)| t)
+    }
+
+    #[must_use]
+    pub fn view(&self) -> Option<&wgpu::TextureView> {
+        self.target.as_ref().map(|(_, v)| v)
+    }
+}

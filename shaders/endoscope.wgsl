@@ -1,8 +1,11 @@
 // The simulated endoscope: what the tip camera sees inside the vessel
-// phantom. One full-screen triangle; every pixel marches its ray through the
-// lumen (sphere tracing on the phantom's clearance, the same function as
-// dissector_core::phantom::Phantom::free_mm) and shades the wall it meets
-// with the light at the tip, which falls off with distance.
+// phantom. One full-screen triangle; every pixel intersects its ray with
+// the lumen exactly (each vessel is a capsule: the ray leaves the lumen at
+// the end of the run of overlapping capsule intervals that starts at the
+// camera) and with the clot, and shades what it meets with the light at the
+// tip, which falls off with distance. The phantom's own ray cast
+// (dissector_core::phantom::Phantom::ray_cast) sphere-traces the same
+// geometry; the render test checks that the two agree.
 //
 // Image convention (the console's): the camera looks along the tip's z;
 // image up is the tip's x (the handle mark), image right the tip's y.
@@ -68,21 +71,102 @@ fn free_space(p: vec3<f32>) -> f32 {
     return min(wall(p), clot_distance(p));
 }
 
-// 0: nothing, 1 + k: vessel k's wall, 15: the clot
-fn surface_id(p: vec3<f32>) -> u32 {
-    if (clot_distance(p) < wall(p)) {
-        return 15u;
+// Surface ids in the geometry output: 0 nothing, 1 + k vessel k's wall, 15 the clot.
+
+// The interval of the ray o + t d (d unit) inside a sphere; empty: x > y.
+fn sphere_interval(o: vec3<f32>, d: vec3<f32>, c: vec3<f32>, r: f32) -> vec2<f32> {
+    let oc = o - c;
+    let b = dot(oc, d);
+    let h = b * b - (dot(oc, oc) - r * r);
+    if (h < 0.0) {
+        return vec2<f32>(1.0, -1.0);
     }
-    var best = 0u;
-    var m = -1e9;
-    for (var k = 0u; k < u.counts.x; k++) {
-        let c = vessel_clearance(k, p);
-        if (c > m) {
-            m = c;
-            best = k;
+    let s = sqrt(h);
+    return vec2<f32>(-b - s, -b + s);
+}
+
+// The interval of the ray inside vessel k (a capsule: convex, so one
+// interval, the union of its cylinder's and its two end spheres').
+fn vessel_interval(k: u32, o: vec3<f32>, d: vec3<f32>) -> vec2<f32> {
+    let v = u.vessels[k];
+    let a = v.a.xyz;
+    let r = v.a.w;
+    let ba = v.b.xyz - a;
+    let l2 = dot(ba, ba);
+    let oc = o - a;
+    let card = dot(ba, d);
+    let caoc = dot(ba, oc);
+    var lo = 1e9;
+    var hi = -1e9;
+    // the cylinder between the two end planes
+    let qa = l2 - card * card;
+    let qb = l2 * dot(oc, d) - caoc * card;
+    let qc = l2 * dot(oc, oc) - caoc * caoc - r * r * l2;
+    if (qa > 1e-6 * l2) {
+        let h = qb * qb - qa * qc;
+        if (h >= 0.0) {
+            let s = sqrt(h);
+            var c0 = (-qb - s) / qa;
+            var c1 = (-qb + s) / qa;
+            if (abs(card) > 1e-9) {
+                let s0 = (0.0 - caoc) / card;
+                let s1 = (l2 - caoc) / card;
+                c0 = max(c0, min(s0, s1));
+                c1 = min(c1, max(s0, s1));
+            } else if (caoc < 0.0 || caoc > l2) {
+                c1 = c0 - 1.0;
+            }
+            if (c0 <= c1) {
+                lo = min(lo, c0);
+                hi = max(hi, c1);
+            }
         }
     }
-    return best + 1u;
+    let sa = sphere_interval(o, d, a, r);
+    if (sa.x <= sa.y) {
+        lo = min(lo, sa.x);
+        hi = max(hi, sa.y);
+    }
+    let sb = sphere_interval(o, d, v.b.xyz, r);
+    if (sb.x <= sb.y) {
+        lo = min(lo, sb.x);
+        hi = max(hi, sb.y);
+    }
+    return vec2<f32>(lo, hi);
+}
+
+// Where the ray from o (inside the lumen) first leaves it: the end of the
+// run of overlapping vessel intervals that starts at t = 0, and the vessel
+// whose wall that is. Exact, no march.
+fn lumen_exit(o: vec3<f32>, d: vec3<f32>) -> vec2<f32> {
+    var iv: array<vec2<f32>, 8>;
+    for (var k = 0u; k < u.counts.x; k++) {
+        iv[k] = vessel_interval(k, o, d);
+    }
+    var t = 0.0;
+    var wall_of = 0u;
+    for (var round = 0u; round < 9u; round++) {
+        var best = t;
+        for (var k = 0u; k < u.counts.x; k++) {
+            if (iv[k].x <= t + 1e-4 && iv[k].y > best) {
+                best = iv[k].y;
+                wall_of = k;
+            }
+        }
+        if (best <= t) {
+            break;
+        }
+        t = best;
+    }
+    return vec2<f32>(t, f32(wall_of));
+}
+
+// The closest point of vessel k's axis to p.
+fn axis_point(k: u32, p: vec3<f32>) -> vec3<f32> {
+    let v = u.vessels[k];
+    let ab = v.b.xyz - v.a.xyz;
+    let t = clamp(dot(p - v.a.xyz, ab) / dot(ab, ab), 0.0, 1.0);
+    return v.a.xyz + ab * t;
 }
 
 fn gamma(c: vec3<f32>) -> vec3<f32> {
@@ -110,19 +194,17 @@ fn fs_main(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
         return vec4<f32>(gamma(vec3<f32>(0.30, 0.03, 0.03)), 1.0);
     }
 
-    var t = 0.0;
-    var hit = false;
-    for (var i = 0; i < 192; i++) {
-        let s = free_space(o + dir * t);
-        if (s < 0.01) {
-            hit = true;
-            break;
-        }
-        t += s;
-        if (t > u.optics.w) {
-            break;
+    let exit = lumen_exit(o, dir);
+    var t = exit.x;
+    var id = u32(exit.y) + 1u;
+    if (u.clot.w > 0.0) {
+        let ci = sphere_interval(o, dir, u.clot.xyz, u.clot.w);
+        if (ci.x <= ci.y && ci.x > 0.0 && ci.x < t) {
+            t = ci.x;
+            id = 15u;
         }
     }
+    let hit = t < u.optics.w;
     if (!hit) {
         if (geometry) {
             return vec4<f32>(0.0, 1.0, 1.0, 1.0);
@@ -130,20 +212,19 @@ fn fs_main(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
         return vec4<f32>(0.0, 0.0, 0.0, 1.0);
     }
     let p = o + dir * t;
-    let id = surface_id(p);
     if (geometry) {
         // r: surface id / 255; g, b: distance in 0.01 mm, high and low byte
         let d = u32(clamp(t * 100.0, 0.0, 65535.0));
         return vec4<f32>(f32(id) / 255.0, f32(d >> 8u) / 255.0, f32(d & 255u) / 255.0, 1.0);
     }
 
-    // the normal: the clearance grows into the lumen, towards the camera
-    let e = 0.02;
-    let n = normalize(vec3<f32>(
-        free_space(p + vec3<f32>(e, 0.0, 0.0)) - free_space(p - vec3<f32>(e, 0.0, 0.0)),
-        free_space(p + vec3<f32>(0.0, e, 0.0)) - free_space(p - vec3<f32>(0.0, e, 0.0)),
-        free_space(p + vec3<f32>(0.0, 0.0, e)) - free_space(p - vec3<f32>(0.0, 0.0, e)),
-    ));
+    // the normal, into the lumen: towards the vessel's axis, or out of the clot
+    var n: vec3<f32>;
+    if (id == 15u) {
+        n = normalize(p - u.clot.xyz);
+    } else {
+        n = normalize(axis_point(id - 1u, p) - p);
+    }
     let lambert = max(dot(n, -dir), 0.0);
     let falloff = u.optics.z;
     let light = 1.0 / (1.0 + (t / falloff) * (t / falloff));

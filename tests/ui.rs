@@ -107,3 +107,76 @@ fn escape_is_a_one_key_estop() {
     h.run_steps(5);
     assert!(shows(&h, "PRESSED"));
 }
+
+/// A camera that sends one frame, then hangs in its driver.
+struct HangingCamera {
+    sent: bool,
+    release: std::sync::mpsc::Receiver<()>,
+}
+
+impl dissector_console::video::FrameSource for HangingCamera {
+    fn name(&self) -> String {
+        "Hanging camera".into()
+    }
+    fn open(&mut self) -> Result<(String, Vec<String>), dissector_console::video::VideoError> {
+        Ok(("8x8".into(), Vec::new()))
+    }
+    fn next_frame(&mut self) -> Result<dissector_console::video::RawFrame, dissector_console::video::VideoError> {
+        if !self.sent {
+            self.sent = true;
+            return Ok(dissector_console::video::RawFrame {
+                width: 8,
+                height: 8,
+                rgba: vec![90; 8 * 8 * 4],
+                age_at_delivery_us: None,
+            });
+        }
+        // blocks until the test ends
+        let _ = self.release.recv();
+        Err(dissector_console::video::VideoError::Disconnected("test over".into()))
+    }
+}
+
+#[test]
+fn a_stalled_camera_is_reported_while_the_console_stays_responsive() {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    let robot = Robot::default();
+    let cfg = ControlConfig {
+        tour_after_idle_us: None,
+        ..ControlConfig::default()
+    };
+    let control = SteppedControl::new(Controller::new(demo_device(robot.clone(), 3), cfg, true), 10_000);
+    let now = std::sync::Arc::new(AtomicU64::new(0));
+    let clock: dissector_console::video::Clock = {
+        let now = now.clone();
+        std::sync::Arc::new(move || now.load(Ordering::SeqCst))
+    };
+    let (_release, rx) = std::sync::mpsc::channel::<()>();
+    let rx = std::sync::Mutex::new(Some(rx));
+    let mut h = Harness::builder().with_size(egui::vec2(1280.0, 800.0)).build_eframe(move |_cc| {
+        let mut app = ConsoleApp::with_video(Box::new(control), robot, None, Default::default(), true, clock);
+        let release = rx.lock().unwrap().take().unwrap();
+        app.video_mut()
+            .use_feed("Hanging camera", move || Box::new(HangingCamera { sent: false, release }));
+        app
+    });
+    // the first frame arrives and is shown
+    let until = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    while h.state().video_shown_seq() == 0 {
+        assert!(std::time::Instant::now() < until, "the first frame was never shown");
+        h.run_steps(1);
+    }
+    assert_eq!(h.state().video_message(), None);
+    // the camera hangs: two seconds later the screen says so ...
+    now.fetch_add(2_000_000, Ordering::SeqCst);
+    h.run_steps(3);
+    let m = h.state().video_message().expect("a message over the video");
+    assert!(m.contains("no new image for 2.0 s"), "{m}");
+    // ... and every control still answers
+    h.get_by_label("E-STOP  (Esc)").click();
+    h.run_steps(5);
+    assert!(shows(&h, "PRESSED"), "the e-stop works while the camera hangs");
+    h.get_by_label("Tip mode").click();
+    h.run_steps(3);
+    assert!(shows(&h, "TIP"));
+}

@@ -26,6 +26,20 @@
 //! listen = "0.0.0.0:5006"
 //! device_id = 1
 //! pairing_key = "<64 hex digits>"
+//!
+//! [video]                     # optional; these are the defaults
+//! source = "simulated"        # "simulated" (demo default) or "camera"
+//! camera = 0                  # /dev/video<N>
+//! # width = 1280; height = 720; fps = 30   # asked of the camera
+//! rotation_deg = 0            # turns the image to match the handle mark
+//! zoom = 1.0                  # digital zoom, 1 ... 4
+//! snapshot_dir = "snapshots"
+//! phantom = "assets/phantom.toml"   # the simulated endoscope's vessels
+//! [video.simulated]
+//! width_px = 320
+//! height_px = 320
+//! fov_deg = 90
+//! light_falloff_mm = 12
 //! ```
 
 use serde::Deserialize;
@@ -60,6 +74,44 @@ pub struct DeviceConfig {
     pub rate_hz: f64,
     pub joystick: Option<JoystickConfig>,
     pub gamepad: GamepadMapping,
+    pub video: VideoConfig,
+}
+
+/// Where the endoscope image comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum VideoSourceKind {
+    /// The simulated endoscope inside the phantom.
+    Simulated,
+    /// A camera through nokhwa.
+    Camera,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct VideoConfig {
+    /// `None`: the simulated endoscope in demo mode, the camera otherwise.
+    pub source: Option<VideoSourceKind>,
+    pub camera: u32,
+    pub request: crate::video::FormatRequest,
+    pub rotation_deg: f64,
+    pub zoom: f64,
+    pub snapshot_dir: std::path::PathBuf,
+    pub phantom: dissector_core::phantom::Phantom,
+    pub simulated: crate::endoscope::EndoscopeSettings,
+}
+
+impl Default for VideoConfig {
+    fn default() -> Self {
+        Self {
+            source: None,
+            camera: 0,
+            request: crate::video::FormatRequest::default(),
+            rotation_deg: 0.0,
+            zoom: 1.0,
+            snapshot_dir: "snapshots".into(),
+            phantom: dissector_core::phantom::Phantom::default(),
+            simulated: crate::endoscope::EndoscopeSettings::default(),
+        }
+    }
 }
 
 impl Default for DeviceConfig {
@@ -71,6 +123,7 @@ impl Default for DeviceConfig {
             rate_hz: 1000.0,
             joystick: None,
             gamepad: GamepadMapping::default(),
+            video: VideoConfig::default(),
         }
     }
 }
@@ -143,6 +196,123 @@ struct Raw {
     joystick: Option<RawJoystick>,
     #[serde(default)]
     gamepad: Option<RawGamepad>,
+    #[serde(default)]
+    video: Option<RawVideo>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawVideo {
+    #[serde(default)]
+    source: Option<String>,
+    #[serde(default)]
+    camera: Option<u32>,
+    #[serde(default)]
+    width: Option<u32>,
+    #[serde(default)]
+    height: Option<u32>,
+    #[serde(default)]
+    fps: Option<u32>,
+    #[serde(default)]
+    rotation_deg: Option<f64>,
+    #[serde(default)]
+    zoom: Option<f64>,
+    #[serde(default)]
+    snapshot_dir: Option<String>,
+    #[serde(default)]
+    phantom: Option<String>,
+    #[serde(default)]
+    simulated: Option<RawSimulated>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSimulated {
+    #[serde(default)]
+    width_px: Option<u32>,
+    #[serde(default)]
+    height_px: Option<u32>,
+    #[serde(default)]
+    fov_deg: Option<f64>,
+    #[serde(default)]
+    light_falloff_mm: Option<f64>,
+}
+
+fn video(file: &str, raw: Option<RawVideo>) -> Result<VideoConfig, String> {
+    let mut v = VideoConfig::default();
+    let Some(r) = raw else { return Ok(v) };
+    v.source = match r.source.as_deref() {
+        None => None,
+        Some("simulated") => Some(VideoSourceKind::Simulated),
+        Some("camera") => Some(VideoSourceKind::Camera),
+        Some(other) => return Err(field(file, "video.source", format!("{other:?}"), "\"simulated\" or \"camera\"")),
+    };
+    v.camera = r.camera.unwrap_or(0);
+    for (name, value) in [("video.width", r.width), ("video.height", r.height)] {
+        if let Some(x) = value
+            && !(16..=8192).contains(&x)
+        {
+            return Err(field(file, name, x, "16 ... 8192 pixels"));
+        }
+    }
+    if r.width.is_some() != r.height.is_some() {
+        return Err(field(
+            file,
+            "video.width",
+            "(one of width, height)",
+            "both video.width and video.height, or neither",
+        ));
+    }
+    if let Some(f) = r.fps
+        && !(1..=240).contains(&f)
+    {
+        return Err(field(file, "video.fps", f, "1 ... 240"));
+    }
+    v.request = crate::video::FormatRequest {
+        width: r.width,
+        height: r.height,
+        fps: r.fps,
+    };
+    v.rotation_deg = r.rotation_deg.unwrap_or(0.0);
+    if !(v.rotation_deg.is_finite() && (-360.0..=360.0).contains(&v.rotation_deg)) {
+        return Err(field(file, "video.rotation_deg", v.rotation_deg, "-360 ... 360 degrees"));
+    }
+    v.zoom = r.zoom.unwrap_or(1.0);
+    if !(v.zoom.is_finite() && (1.0..=4.0).contains(&v.zoom)) {
+        return Err(field(file, "video.zoom", v.zoom, "1 ... 4"));
+    }
+    if let Some(d) = r.snapshot_dir {
+        v.snapshot_dir = d.into();
+    }
+    if let Some(p) = r.phantom {
+        let text = std::fs::read_to_string(&p).map_err(|e| format!("{file}: `video.phantom`: cannot read {p}: {e}"))?;
+        v.phantom = dissector_core::phantom::Phantom::from_toml_str(&text).map_err(|e| format!("{p}: {e}"))?;
+    }
+    if let Some(s) = r.simulated {
+        let d = crate::endoscope::EndoscopeSettings::default();
+        let w = s.width_px.unwrap_or(d.width_px);
+        let h = s.height_px.unwrap_or(d.height_px);
+        for (name, x) in [("video.simulated.width_px", w), ("video.simulated.height_px", h)] {
+            if !(32..=2048).contains(&x) {
+                return Err(field(file, name, x, "32 ... 2048 pixels"));
+            }
+        }
+        let fov = s.fov_deg.unwrap_or(d.fov_deg);
+        if !(fov.is_finite() && (20.0..=170.0).contains(&fov)) {
+            return Err(field(file, "video.simulated.fov_deg", fov, "20 ... 170 degrees"));
+        }
+        let fall = s.light_falloff_mm.unwrap_or(d.light_falloff_mm);
+        if !(fall.is_finite() && (0.5..=500.0).contains(&fall)) {
+            return Err(field(file, "video.simulated.light_falloff_mm", fall, "0.5 ... 500 mm"));
+        }
+        v.simulated = crate::endoscope::EndoscopeSettings {
+            width_px: w,
+            height_px: h,
+            fov_deg: fov,
+            light_falloff_mm: fall,
+        };
+    }
+    Ok(v)
 }
 
 #[derive(Deserialize)]
@@ -290,6 +460,7 @@ impl DeviceConfig {
             rate_hz,
             joystick,
             gamepad,
+            video: video(file, raw.video)?,
         })
     }
 
@@ -375,6 +546,26 @@ mod tests {
             e.contains("joystick.pairing_key") && !e.contains("\"12\""),
             "the key is not echoed: {e}"
         );
+        let e = DeviceConfig::from_toml_str("dev.toml", "[device]\ntransport = \"sim\"\n[video]\nsource = \"webcam\"\n").unwrap_err();
+        assert!(e.contains("video.source") && e.contains("webcam"), "{e}");
+        let e = DeviceConfig::from_toml_str("dev.toml", "[device]\ntransport = \"sim\"\n[video]\nzoom = 9\n").unwrap_err();
+        assert!(e.contains("video.zoom"), "{e}");
+        let e = DeviceConfig::from_toml_str("dev.toml", "[device]\ntransport = \"sim\"\n[video.simulated]\nfov_deg = 200\n").unwrap_err();
+        assert!(e.contains("video.simulated.fov_deg") && e.contains("200"), "{e}");
+        let e = DeviceConfig::from_toml_str(
+            "dev.toml",
+            "[device]\ntransport = \"sim\"\n[video]\nphantom = \"/nonexistent.toml\"\n",
+        )
+        .unwrap_err();
+        assert!(e.contains("video.phantom") && e.contains("/nonexistent.toml"), "{e}");
+        let c = DeviceConfig::from_toml_str(
+            "dev.toml",
+            "[device]\ntransport = \"sim\"\n[video]\nsource = \"camera\"\ncamera = 2\nwidth = 640\nheight = 480\nrotation_deg = 90\n[video.simulated]\nfov_deg = 70\n",
+        )
+        .unwrap();
+        assert_eq!(c.video.source, Some(VideoSourceKind::Camera));
+        assert_eq!((c.video.camera, c.video.request.width, c.video.rotation_deg), (2, Some(640), 90.0));
+        assert_eq!(c.video.simulated.fov_deg, 70.0);
         let e = DeviceConfig::from_toml_str("dev.toml", "not toml").unwrap_err();
         assert!(e.starts_with("dev.toml"), "{e}");
     }

@@ -169,6 +169,12 @@ pub struct Snapshot {
     pub stats: LoopStats,
     /// History for the plots, the last 10 s at 10 Hz.
     pub history: Arc<Vec<HistorySample>>,
+    /// The stick (or keys) as the loop took them: x right, y up, -1 ... 1.
+    pub stick: [f64; 2],
+    /// With a phantom (demo mode): the measured tube's closest approach to
+    /// the vessel wall, and the tip's distance to the clot's surface.
+    pub clearance: Option<dissector_core::phantom::Clearance>,
+    pub clot_distance_mm: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -273,7 +279,15 @@ pub struct Controller {
     /// The sample whose segment toggle was taken.
     last_toggle_us: Option<u64>,
     wrong_unit: bool,
+    /// The vessel phantom the simulated tube moves in (demo mode).
+    phantom: Option<dissector_core::phantom::Phantom>,
+    clearance: Option<dissector_core::phantom::Clearance>,
+    clot_distance_mm: Option<f64>,
+    last_env_us: u64,
 }
+
+/// How often the tube's clearance to the phantom is measured.
+const ENV_PERIOD_US: u64 = 20_000;
 
 const STATS_WINDOW: usize = 5000;
 /// A nested depth below this counts as "at the boundary" for bending.
@@ -346,6 +360,10 @@ impl Controller {
             last_toggle_us: None,
             last_device_us: 0.0,
             wrong_unit: false,
+            phantom: None,
+            clearance: None,
+            clot_distance_mm: None,
+            last_env_us: 0,
         };
         c.say(0, Severity::Info, format!("Console started on {}.", c.device.link().describe()));
         c
@@ -357,6 +375,50 @@ impl Controller {
         }
         self.log.push_back(LogLine { t_us, severity, text });
         self.log_shared.replace(None);
+    }
+
+    /// The vessel phantom around the tube (demo mode): the loop measures the
+    /// tube's clearance to its wall and warns of contact.
+    pub fn set_phantom(&mut self, phantom: Option<dissector_core::phantom::Phantom>) {
+        self.phantom = phantom;
+        self.clearance = None;
+        self.clot_distance_mm = None;
+    }
+
+    fn measure_environment(&mut self, now_us: u64, joints: &Joints) {
+        let Some(ph) = &self.phantom else { return };
+        let (rp, rd) = (self.robot.proximal.diameter_mm() / 2.0, self.robot.distal.diameter_mm() / 2.0);
+        let backbone = self.robot.backbone(joints, 1.0);
+        let c = ph.clearance(&backbone, |s| match s {
+            dissector_core::Section::Proximal => rp,
+            dissector_core::Section::Distal => rd,
+            dissector_core::Section::Tool => 0.2,
+        });
+        let tip = self.robot.forward(joints).tip_in_base();
+        self.clot_distance_mm = ph.clot.map(|_| ph.clot_distance_mm(&tip));
+        let was = self.clearance.is_some_and(|c| c.contact());
+        let now = c.is_some_and(|c| c.contact());
+        if now
+            && !was
+            && let Some(c) = c
+        {
+            self.say(
+                now_us,
+                Severity::Warning,
+                format!(
+                    "Contact: the {} tube touches the vessel wall {:.0} mm along the backbone.",
+                    match c.section {
+                        dissector_core::Section::Proximal => "proximal",
+                        dissector_core::Section::Distal => "distal",
+                        dissector_core::Section::Tool => "tool",
+                    },
+                    c.arc_mm
+                ),
+            );
+        } else if was && !now {
+            self.say(now_us, Severity::Info, "Contact cleared.".into());
+        }
+        self.clearance = c;
     }
 
     /// Refuse teleoperation unless the connected unit reports this serial.
@@ -583,6 +645,13 @@ impl Controller {
                 self.history_shared.replace(None);
             }
         }
+        if self.phantom.is_some()
+            && now_us.saturating_sub(self.last_env_us) >= ENV_PERIOD_US
+            && let Some(j) = d.measured.or(d.commanded)
+        {
+            self.last_env_us = now_us;
+            self.measure_environment(now_us, &j);
+        }
         self.last_input = input;
         self.last_device = Some(d);
     }
@@ -625,6 +694,9 @@ impl Controller {
                 .borrow_mut()
                 .get_or_insert_with(|| Arc::new(self.history.iter().copied().collect()))
                 .clone(),
+            stick: input.map_or([0.0; 2], |i| [i.x, i.y]),
+            clearance: self.clearance,
+            clot_distance_mm: self.clot_distance_mm,
         }
     }
 
@@ -996,6 +1068,31 @@ mod tests {
             c.set_external_input(Some(stick(*t, x, y)));
             c.tick(*t);
         }
+    }
+
+    #[test]
+    fn bending_into_the_phantom_wall_warns_of_contact_and_straightening_clears_it() {
+        let (mut c, mut t) = ready();
+        c.set_phantom(Some(dissector_core::phantom::Phantom::default()));
+        run(&mut c, &mut t, 100, 0.0, 0.0);
+        let s = c.snapshot(t);
+        let gap = s.clearance.expect("measured against the phantom").gap_mm;
+        assert!(gap > 10.0 && !s.clearance.unwrap().contact(), "straight on the axis: {gap}");
+        assert!(s.clot_distance_mm.is_some_and(|d| d > 10.0));
+        // proximal fully bent towards -y: the tube reaches the main branch's wall
+        c.handle(t, Intent::SelectSegment(SegmentSel::Proximal));
+        run(&mut c, &mut t, 3000, 0.0, -1.0);
+        let s = c.snapshot(t);
+        assert!(s.clearance.unwrap().contact(), "{:?}", s.clearance);
+        assert!(
+            s.log
+                .iter()
+                .any(|l| l.severity == Severity::Warning && l.text.starts_with("Contact:"))
+        );
+        run(&mut c, &mut t, 3000, 0.0, 0.0);
+        let s = c.snapshot(t);
+        assert!(!s.clearance.unwrap().contact());
+        assert!(s.log.iter().any(|l| l.text == "Contact cleared."));
     }
 
     #[test]

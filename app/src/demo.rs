@@ -78,7 +78,8 @@ pub fn run(args: DemoArgs) -> ExitCode {
         tour_after_idle_us: None,
         ..ControlConfig::default()
     };
-    let controller = Controller::new(demo_device(Robot::default(), 1), cfg, true);
+    let mut controller = Controller::new(demo_device(Robot::default(), 1), cfg, true);
+    controller.set_phantom(Some(dissector_core::phantom::Phantom::default()));
     let start = Instant::now();
     let handle = control::spawn(controller, vec![Box::new(ScriptedStick { start })], start);
     handle.send(Intent::SelectSegment(SegmentSel::Distal));

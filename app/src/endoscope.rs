@@ -8,6 +8,7 @@ use dissector_core::phantom::{MAX_VESSELS, Phantom};
 use nalgebra::{Isometry3, Vector3};
 
 pub const ENDOSCOPE_WGSL: &str = include_str!("../../shaders/endoscope.wgsl");
+pub const VIDEO_BLIT_WGSL: &str = include_str!("../../shaders/video_blit.wgsl");
 pub const FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
 
 /// The simulated camera's optics and image.
@@ -22,11 +23,11 @@ pub struct EndoscopeSettings {
 }
 
 impl Default for EndoscopeSettings {
-    /// A 1.3 mm chip camera: 400 x 400 pixels, 90 degrees.
+    /// A 1.3 mm chip camera: 320 x 320 pixels, 90 degrees.
     fn default() -> Self {
         Self {
-            width_px: 400,
-            height_px: 400,
+            width_px: 320,
+            height_px: 320,
             fov_deg: 90.0,
             light_falloff_mm: 12.0,
         }
@@ -88,7 +89,33 @@ pub struct EndoscopeRenderer {
     pipeline: wgpu::RenderPipeline,
     uniforms: wgpu::Buffer,
     bind_group: wgpu::BindGroup,
-    target: Option<(wgpu::Texture, wgpu::TextureView)>,
+    /// Two images, drawn in turn: the one the screen may still be showing
+    /// is never drawn into (a software rasteriser stalls on that).
+    targets: Vec<(wgpu::Texture, wgpu::TextureView)>,
+    /// The one drawn last.
+    current: usize,
+    /// Drawing the image into egui's pass, when made for a screen.
+    blit: Option<VideoBlit>,
+}
+
+/// How the image sits in the video panel.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Placement {
+    /// The fitted image's size as a fraction of the panel.
+    pub fit: [f32; 2],
+    pub zoom: f32,
+    /// Clockwise on screen, radians.
+    pub turn_rad: f32,
+    /// The panel's size in pixels.
+    pub panel_px: [f32; 2],
+}
+
+struct VideoBlit {
+    pipeline: wgpu::RenderPipeline,
+    layout: wgpu::BindGroupLayout,
+    sampler: wgpu::Sampler,
+    params: wgpu::Buffer,
+    groups: Vec<wgpu::BindGroup>,
 }
 
 fn v4(v: &Vector3<f64>, w: f64) -> [f32; 4] {
@@ -118,26 +145,137 @@ impl EndoscopeRenderer {
             pipeline,
             uniforms,
             bind_group,
-            target: None,
+            targets: Vec::new(),
+            current: 0,
+            blit: None,
         }
     }
 
-    /// Renders the view of a camera at `base_from_camera` (z the optical
-    /// axis, x image up) and submits it. Returns `true` when the target
-    /// texture was (re)created, so that a screen showing it must register
+    /// Also draws its image into render passes of `format` (egui's), see
+    /// [`Self::paint`].
+    #[must_use]
+    pub fn with_blit(mut self, device: &wgpu::Device, format: wgpu::TextureFormat) -> Self {
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("video_blit.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(VIDEO_BLIT_WGSL.into()),
+        });
+        let frag = wgpu::ShaderStages::FRAGMENT;
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("video blit"),
+            entries: &[
+                wgpu::BindGroupLayoutEntry {
+                    binding: 0,
+                    visibility: frag,
+                    ty: wgpu::BindingType::Texture {
+                        sample_type: wgpu::TextureSampleType::Float { filterable: true },
+                        view_dimension: wgpu::TextureViewDimension::D2,
+                        multisampled: false,
+                    },
+                    count: None,
+                },
+                wgpu::BindGroupLayoutEntry {
+                    binding: 1,
+                    visibility: frag,
+                    ty: wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Filtering),
+                    count: None,
+                },
+                wgpu::BindGroupLayoutEntry {
+                    binding: 2,
+                    visibility: frag,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
+                    count: None,
+                },
+            ],
+        });
+        let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("video blit"),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+        let pipeline = scene::fullscreen_pipeline(device, &pl, &module, format, "video blit");
+        let sampler = device.create_sampler(&wgpu::SamplerDescriptor {
+            label: Some("video blit"),
+            mag_filter: wgpu::FilterMode::Linear,
+            min_filter: wgpu::FilterMode::Linear,
+            ..wgpu::SamplerDescriptor::default()
+        });
+        let params = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("video blit"),
+            size: 32,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        self.blit = Some(VideoBlit {
+            pipeline,
+            layout,
+            sampler,
+            params,
+            groups: Vec::new(),
+        });
+        self.rebuild_blit_groups(device);
+        self
+    }
+
+    fn rebuild_blit_groups(&mut self, device: &wgpu::Device) {
+        let Some(b) = &mut self.blit else { return };
+        b.groups = self
+            .targets
+            .iter()
+            .map(|(_, view)| {
+                device.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: Some("video blit"),
+                    layout: &b.layout,
+                    entries: &[
+                        wgpu::BindGroupEntry {
+                            binding: 0,
+                            resource: wgpu::BindingResource::TextureView(view),
+                        },
+                        wgpu::BindGroupEntry {
+                            binding: 1,
+                            resource: wgpu::BindingResource::Sampler(&b.sampler),
+                        },
+                        wgpu::BindGroupEntry {
+                            binding: 2,
+                            resource: b.params.as_entire_binding(),
+                        },
+                    ],
+                })
+            })
+            .collect();
+    }
+
+    /// Sets where the image sits in the panel for the next [`Self::paint`].
+    pub fn place(&self, queue: &wgpu::Queue, at: &Placement) {
+        if let Some(b) = &self.blit {
+            let v = [at.fit[0], at.fit[1], at.zoom, at.turn_rad, at.panel_px[0], at.panel_px[1], 0.0, 0.0];
+            queue.write_buffer(&b.params, 0, bytemuck::cast_slice(&v));
+        }
+    }
+
+    /// Draws the last image into a pass whose viewport is the video panel.
+    pub fn paint(&self, pass: &mut wgpu::RenderPass<'static>) {
+        if let Some(b) = &self.blit
+            && let Some(g) = b.groups.get(self.current)
+        {
+            pass.set_pipeline(&b.pipeline);
+            pass.set_bind_group(0, g, &[]);
+            pass.draw(0..3, 0..1);
+        }
+    }
+
+    /// Makes the target texture for `settings`' image size; returns `true`
+    /// when it was (re)created, so that a screen showing it must register
     /// the new one.
-    pub fn render(
-        &mut self,
-        device: &wgpu::Device,
-        queue: &wgpu::Queue,
-        phantom: &Phantom,
-        base_from_camera: &Isometry3<f64>,
-        settings: &EndoscopeSettings,
-        output: Output,
-    ) -> bool {
+    pub fn ensure_target(&mut self, device: &wgpu::Device, settings: &EndoscopeSettings) -> bool {
         let size = (settings.width_px.max(1), settings.height_px.max(1));
-        let recreated = self.target.as_ref().is_none_or(|(t, _)| (t.width(), t.height()) != size);
-        if recreated {
+        if self.targets.first().is_some_and(|(t, _)| (t.width(), t.height()) == size) {
+            return false;
+        }
+        let make = || {
             let tex = device.create_texture(&wgpu::TextureDescriptor {
                 label: Some("endoscope image"),
                 size: wgpu::Extent3d {
@@ -153,8 +291,31 @@ impl EndoscopeRenderer {
                 view_formats: &[],
             });
             let view = tex.create_view(&wgpu::TextureViewDescriptor::default());
-            self.target = Some((tex, view));
-        }
+            (tex, view)
+        };
+        self.targets = vec![make(), make()];
+        self.current = 0;
+        self.rebuild_blit_groups(device);
+        true
+    }
+
+    /// Records the view of a camera at `base_from_camera` (z the optical
+    /// axis, x image up) into image `which` (0 or 1) of `encoder` (the
+    /// images must exist, see [`Self::ensure_target`]).
+    #[allow(clippy::too_many_arguments)]
+    pub fn encode(
+        &mut self,
+        queue: &wgpu::Queue,
+        encoder: &mut wgpu::CommandEncoder,
+        phantom: &Phantom,
+        base_from_camera: &Isometry3<f64>,
+        settings: &EndoscopeSettings,
+        output: Output,
+        which: usize,
+    ) {
+        let Some((tex, view)) = self.targets.get(which) else { return };
+        self.current = which;
+        let size = (tex.width(), tex.height());
         let r = base_from_camera.rotation;
         let mut vessels = [GpuVessel::zeroed(); MAX_VESSELS];
         for (g, v) in vessels.iter_mut().zip(&phantom.vessels) {
@@ -185,29 +346,42 @@ impl EndoscopeRenderer {
             vessels,
         };
         queue.write_buffer(&self.uniforms, 0, bytemuck::bytes_of(&u));
-        let (_, view) = self.target.as_ref().expect("just made");
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("endoscope"),
+            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                view,
+                depth_slice: None,
+                resolve_target: None,
+                ops: wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(wgpu::Color::BLACK),
+                    store: wgpu::StoreOp::Store,
+                },
+            })],
+            depth_stencil_attachment: None,
+            timestamp_writes: None,
+            occlusion_query_set: None,
+            multiview_mask: None,
+        });
+        pass.set_pipeline(&self.pipeline);
+        pass.set_bind_group(0, &self.bind_group, &[]);
+        pass.draw(0..3, 0..1);
+    }
+
+    /// Renders and submits (tests, snapshots): [`Self::ensure_target`] and
+    /// [`Self::encode`] on an encoder of its own.
+    pub fn render(
+        &mut self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        phantom: &Phantom,
+        base_from_camera: &Isometry3<f64>,
+        settings: &EndoscopeSettings,
+        output: Output,
+    ) -> bool {
+        let recreated = self.ensure_target(device, settings);
         let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("endoscope") });
-        {
-            let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
-                label: Some("endoscope"),
-                color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                    view,
-                    depth_slice: None,
-                    resolve_target: None,
-                    ops: wgpu::Operations {
-                        load: wgpu::LoadOp::Clear(wgpu::Color::BLACK),
-                        store: wgpu::StoreOp::Store,
-                    },
-                })],
-                depth_stencil_attachment: None,
-                timestamp_writes: None,
-                occlusion_query_set: None,
-                multiview_mask: None,
-            });
-            pass.set_pipeline(&self.pipeline);
-            pass.set_bind_group(0, &self.bind_group, &[]);
-            pass.draw(0..3, 0..1);
-        }
+        let next = (self.current + 1) % 2;
+        self.encode(queue, &mut enc, phantom, base_from_camera, settings, output, next);
         queue.submit([enc.finish()]);
         recreated
     }
@@ -215,11 +389,12 @@ impl EndoscopeRenderer {
     /// The last image.
     #[must_use]
     pub fn texture(&self) -> Option<&wgpu::Texture> {
-        self.target.as_ref().map(|(t, _)| t)
+        self.targets.get(self.current).map(|(t, _)| t)
     }
 
+    /// Image `which` (0 or 1).
     #[must_use]
-    pub fn view(&self) -> Option<&wgpu::TextureView> {
-        self.target.as_ref().map(|(_, v)| v)
+    pub fn view(&self, which: usize) -> Option<&wgpu::TextureView> {
+        self.targets.get(which).map(|(_, v)| v)
     }
 }

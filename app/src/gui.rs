@@ -40,12 +40,46 @@ pub struct ConsoleApp {
     show_workspace: bool,
     /// Frame counting for `--frame-stats`: (window start, frames in it).
     frame_stats: Option<(Instant, u32)>,
+    video: crate::video_view::VideoPanel,
+    /// The phantom's translucent mesh, built once.
+    phantom_mesh: Vec<scene::Vertex>,
+    show_phantom: bool,
+    fov_rad: f64,
+    /// Resolution of the 3D view's image relative to the screen.
+    view_scale: f32,
 }
 
 impl ConsoleApp {
     /// A console over `control`; `wgpu` is the renderer's state when there is one.
     #[must_use]
     pub fn new(control: Box<dyn ControlPort>, robot: Robot, wgpu: Option<&egui_wgpu::RenderState>) -> Self {
+        let start = Instant::now();
+        let clock: crate::video::Clock = Arc::new(move || start.elapsed().as_micros() as u64);
+        Self::with_video(control, robot, wgpu, crate::config::VideoConfig::default(), true, clock)
+    }
+
+    /// A console whose video panel follows `video` (`demo`: the simulated
+    /// endoscope unless configured otherwise; the phantom drawn and measured).
+    #[must_use]
+    pub fn with_video(
+        control: Box<dyn ControlPort>,
+        robot: Robot,
+        wgpu: Option<&egui_wgpu::RenderState>,
+        video: crate::config::VideoConfig,
+        demo: bool,
+        clock: crate::video::Clock,
+    ) -> Self {
+        let mut phantom_scene = Scene::default();
+        phantom_scene.phantom(&video.phantom);
+        let fov_rad = video.simulated.fov_deg.to_radians();
+        let panel = crate::video_view::VideoPanel::new(video, demo, clock, wgpu);
+        // A software rasteriser draws the 3D view at half resolution (a
+        // quarter of the pixels), scaled up: it is the secondary view.
+        let view_scale = if wgpu.is_some_and(|rs| rs.adapter.get_info().device_type == wgpu::DeviceType::Cpu) {
+            0.5
+        } else {
+            1.0
+        };
         let has_3d = if let Some(rs) = wgpu {
             let samples = scene::sample_count(&rs.adapter);
             let r = SceneRenderer::new(&rs.device, samples, Some(rs.target_format));
@@ -67,7 +101,29 @@ impl ConsoleApp {
             frame_stats: None,
             outline: Arc::default(),
             show_workspace: false,
+            video: panel,
+            phantom_mesh: phantom_scene.backdrop,
+            show_phantom: demo,
+            fov_rad,
+            view_scale,
         }
+    }
+
+    /// The video panel (tests give it their own sources).
+    pub fn video_mut(&mut self) -> &mut crate::video_view::VideoPanel {
+        &mut self.video
+    }
+
+    /// The sentence over the video, if any (tests).
+    #[must_use]
+    pub fn video_message(&self) -> Option<String> {
+        self.video.message()
+    }
+
+    /// The sequence number of the camera frame on screen, 0 before the first (tests).
+    #[must_use]
+    pub fn video_shown_seq(&self) -> u64 {
+        self.video.shown_seq()
     }
 
     /// Starts computing the workspace boundary on its own thread (it takes
@@ -245,7 +301,7 @@ impl ConsoleApp {
             scene.tube(&self.robot.backbone(&c, 0.8), radius, color, false);
             let f = self.robot.forward(&c);
             scene.axes(&f.base_from_tip, 6.0);
-            scene.frustum(&f.base_from_tip, 70f64.to_radians(), 10.0);
+            scene.frustum(&f.base_from_tip, self.fov_rad, 10.0);
         }
         if self.show_ghost
             && let Some(m) = s.device.measured
@@ -259,6 +315,12 @@ impl ConsoleApp {
         }
         if let Some(t) = s.target_in_base {
             scene.marker(t, 2.5, [1.0, 0.3, 0.9, 1.0]);
+        }
+        if self.show_phantom {
+            scene.backdrop.extend_from_slice(&self.phantom_mesh);
+            if let Some(c) = s.clearance.filter(|c| c.contact()) {
+                scene.marker(c.point_in_base, 3.0, [1.0, 0.2, 0.2, 1.0]);
+            }
         }
         if let Some(outline) = self.outline.get().filter(|_| self.show_workspace) {
             // the (r, z) boundary revolved: twelve meridians
@@ -302,7 +364,7 @@ impl ConsoleApp {
             );
             return;
         }
-        let ppp = ui.ctx().pixels_per_point();
+        let ppp = ui.ctx().pixels_per_point() * self.view_scale;
         let size = (
             (rect.width() * ppp).round().max(1.0) as u32,
             (rect.height() * ppp).round().max(1.0) as u32,
@@ -432,31 +494,25 @@ impl ConsoleApp {
             .default_size(330.0)
             .show(ui, |ui| self.controls(ui, &s));
         egui::CentralPanel::default().frame(bare()).show(ui, |ui| {
-            let w = ui.available_width();
-            let h = ui.available_height();
-            ui.horizontal(|ui| {
-                // The endoscope video takes the larger share (its own issue).
-                let (video, _) = ui.allocate_exact_size(egui::vec2(w * 0.55, h), egui::Sense::hover());
-                // an outline, not a fill: on a software rasteriser every
-                // large fill costs milliseconds (the video itself comes with
-                // its own issue)
-                ui.painter().rect_stroke(
-                    video,
-                    4.0,
-                    egui::Stroke::new(1.0, Color32::from_rgb(90, 40, 45)),
-                    egui::StrokeKind::Inside,
-                );
-                ui.painter().text(
-                    video.center(),
-                    egui::Align2::CENTER_CENTER,
-                    "Endoscope video: no camera connected",
-                    egui::FontId::proportional(18.0),
-                    GREY,
-                );
-                ui.vertical(|ui| self.view_3d(ui, &s));
+            // The endoscope video takes the larger share, the 3D view the rest.
+            let all = ui.available_rect_before_wrap();
+            let split = all.left() + all.width() * 0.58;
+            let left = egui::Rect::from_min_max(all.min, egui::pos2(split - 4.0, all.bottom()));
+            let right = egui::Rect::from_min_max(egui::pos2(split + 4.0, all.top()), all.max);
+            ui.scope_builder(egui::UiBuilder::new().max_rect(right), |ui| self.view_3d(ui, &s));
+            ui.scope_builder(egui::UiBuilder::new().max_rect(left), |ui| {
+                self.video.toolbar(ui);
+                let video = egui::Rect::from_min_max(egui::pos2(left.left(), ui.min_rect().bottom() + 4.0), left.max);
+                self.video.show(ui, video, &s, &self.robot);
             });
+            ui.allocate_rect(all, egui::Sense::hover());
         });
-        ui.ctx().request_repaint();
+        // Live state: the next frame soon, but at most ~60 a second. A
+        // software rasteriser's swapchain that is outrun stalls for hundreds
+        // of milliseconds waiting for the X server to release an image.
+        let next = std::time::Duration::from_millis(16);
+        let spent = self.frames.back().map_or(std::time::Duration::ZERO, Instant::elapsed);
+        ui.ctx().request_repaint_after(next.saturating_sub(spent));
     }
 }
 
@@ -490,6 +546,7 @@ impl ConsoleApp {
             self.control.send(Intent::Tour(tour));
         }
         ui.checkbox(&mut self.show_ghost, "Measured shape (ghost)");
+        ui.checkbox(&mut self.show_phantom, "Vessel phantom");
         if ui.checkbox(&mut self.show_workspace, "Workspace boundary").changed() && self.show_workspace && self.outline.get().is_none() {
             self.start_outline();
         }
@@ -638,6 +695,8 @@ pub fn run(opts: Options) -> ExitCode {
     };
     let mut controller = Controller::new(device, cfg, demo);
     controller.expect_unit(opts.device.unit_serial.clone());
+    // the simulated tube moves in the phantom; a real one in a patient
+    controller.set_phantom(demo.then(|| opts.device.video.phantom.clone()));
     let mut pollers: Vec<Box<dyn control::InputPoller>> = crate::input::gamepad_poller(opts.device.gamepad.clone()).into_iter().collect();
     if let Some(j) = &opts.device.joystick {
         match crate::input::JoystickPoller::bind(j) {
@@ -649,6 +708,8 @@ pub fn run(opts: Options) -> ExitCode {
         }
     }
     let handle = control::spawn(controller, pollers, start);
+    let clock: crate::video::Clock = Arc::new(move || start.elapsed().as_micros() as u64);
+    let video = opts.device.video.clone();
     let title = if demo {
         "dissector-console — demo (simulated unit)".to_owned()
     } else {
@@ -660,6 +721,8 @@ pub fn run(opts: Options) -> ExitCode {
     let native = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default().with_title(title).with_inner_size([1280.0, 800.0]),
         renderer: eframe::Renderer::Wgpu,
+        // dithering costs every pixel of a software rasteriser a noise function
+        dithering: false,
         // Frames as fast as they come: the screen shows live state, and a
         // software rasteriser without a vertical blank waits long on vsync.
         wgpu_options: egui_wgpu::WgpuConfiguration {
@@ -675,7 +738,7 @@ pub fn run(opts: Options) -> ExitCode {
         "dissector-console",
         native,
         Box::new(move |cc| {
-            let mut app = ConsoleApp::new(Box::new(handle), robot, cc.wgpu_render_state.as_ref());
+            let mut app = ConsoleApp::with_video(Box::new(handle), robot, cc.wgpu_render_state.as_ref(), video, demo, clock);
             if frame_stats {
                 app.log_frame_stats();
             }

@@ -12,3 +12,5 @@ pub mod joystick_cmd;
 pub mod kin;
 pub mod scene;
 pub mod sim_cmd;
+pub mod video;
+pub mod video_view;

@@ -111,6 +111,10 @@ pub struct Scene {
     pub translucent: Vec<Vertex>,
     /// Line segments, pairs of vertices.
     pub lines: Vec<Vertex>,
+    /// Translucent closed surfaces seen through (the vessel phantom): only
+    /// their far side is drawn, one layer, so that they cost a software
+    /// rasteriser half as much.
+    pub backdrop: Vec<Vertex>,
 }
 
 fn v3(p: &Vector3<f64>) -> [f32; 3] {
@@ -222,6 +226,66 @@ impl Scene {
         }
     }
 
+    /// The vessel phantom: each vessel a translucent tube, the clot a sphere
+    /// (into [`Scene::backdrop`]).
+    pub fn phantom(&mut self, phantom: &dissector_core::phantom::Phantom) {
+        const SIDES: usize = 32;
+        let wall = [0.95, 0.45, 0.45, 0.12];
+        for v in &phantom.vessels {
+            let axis = v.direction();
+            let helper = if axis.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+            let u = axis.cross(&helper).normalize();
+            let w = axis.cross(&u);
+            let len = (v.to_in_base - v.from_in_base).norm();
+            let rings = (len / 5.0).ceil().max(1.0) as usize;
+            for i in 0..rings {
+                let (t0, t1) = (i as f64 / rings as f64 * len, (i + 1) as f64 / rings as f64 * len);
+                for k in 0..SIDES {
+                    let a0 = k as f64 / SIDES as f64 * std::f64::consts::TAU;
+                    let a1 = (k + 1) as f64 / SIDES as f64 * std::f64::consts::TAU;
+                    let n0 = u * a0.cos() + w * a0.sin();
+                    let n1 = u * a1.cos() + w * a1.sin();
+                    let p = |t: f64, n: &Vector3<f64>| v.from_in_base.coords + axis * t + n * v.radius_mm;
+                    // wound so that the geometric normal points inwards: the
+                    // far wall is the front face
+                    for (pt, n) in [
+                        (p(t0, &n0), n0),
+                        (p(t1, &n0), n0),
+                        (p(t1, &n1), n1),
+                        (p(t0, &n0), n0),
+                        (p(t1, &n1), n1),
+                        (p(t0, &n1), n1),
+                    ] {
+                        self.backdrop.push(Vertex {
+                            position: v3(&pt),
+                            normal: v3(&n),
+                            color: wall,
+                        });
+                    }
+                }
+            }
+        }
+        if let Some(c) = phantom.clot {
+            let (st, sl) = (12usize, 24usize);
+            let pt = |i: usize, k: usize| {
+                let th = i as f64 / st as f64 * std::f64::consts::PI;
+                let ph = k as f64 / sl as f64 * std::f64::consts::TAU;
+                Vector3::new(th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos())
+            };
+            for i in 0..st {
+                for k in 0..sl {
+                    for n in [pt(i, k), pt(i + 1, k + 1), pt(i + 1, k), pt(i, k), pt(i, k + 1), pt(i + 1, k + 1)] {
+                        self.backdrop.push(Vertex {
+                            position: v3(&(c.center_in_base.coords + n * c.radius_mm)),
+                            normal: v3(&n),
+                            color: [0.9, 0.82, 0.55, 0.8],
+                        });
+                    }
+                }
+            }
+        }
+    }
+
     /// A small cross at a target.
     pub fn marker(&mut self, p: Point3<f64>, size_mm: f64, color: [f32; 4]) {
         for axis in [Vector3::x(), Vector3::y(), Vector3::z()] {
@@ -244,12 +308,13 @@ struct Targets {
 pub struct SceneRenderer {
     opaque: wgpu::RenderPipeline,
     translucent: wgpu::RenderPipeline,
+    backdrop: wgpu::RenderPipeline,
     lines: wgpu::RenderPipeline,
     uniforms: wgpu::Buffer,
     bind_group: wgpu::BindGroup,
     vertices: Option<(wgpu::Buffer, u64)>,
     targets: Option<Targets>,
-    counts: (u32, u32, u32),
+    counts: (u32, u32, u32, u32),
     samples: u32,
     // blit into egui's pass
     blit: Option<Blit>,
@@ -279,12 +344,14 @@ pub fn sample_count(adapter: &wgpu::Adapter) -> u32 {
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 fn pipeline(
     device: &wgpu::Device,
     layout: &wgpu::PipelineLayout,
     module: &wgpu::ShaderModule,
     topology: wgpu::PrimitiveTopology,
     depth_write: bool,
+    cull_mode: Option<wgpu::Face>,
     samples: u32,
     label: &str,
 ) -> wgpu::RenderPipeline {
@@ -303,7 +370,7 @@ fn pipeline(
         },
         primitive: wgpu::PrimitiveState {
             topology,
-            cull_mode: None,
+            cull_mode,
             ..wgpu::PrimitiveState::default()
         },
         depth_stencil: Some(wgpu::DepthStencilState {
@@ -482,6 +549,7 @@ impl SceneRenderer {
                 &module,
                 wgpu::PrimitiveTopology::TriangleList,
                 true,
+                None,
                 samples,
                 "scene opaque",
             ),
@@ -491,8 +559,19 @@ impl SceneRenderer {
                 &module,
                 wgpu::PrimitiveTopology::TriangleList,
                 false,
+                None,
                 samples,
                 "scene translucent",
+            ),
+            backdrop: pipeline(
+                device,
+                &layout,
+                &module,
+                wgpu::PrimitiveTopology::TriangleList,
+                false,
+                Some(wgpu::Face::Back),
+                samples,
+                "scene backdrop",
             ),
             lines: pipeline(
                 device,
@@ -500,6 +579,7 @@ impl SceneRenderer {
                 &module,
                 wgpu::PrimitiveTopology::LineList,
                 true,
+                None,
                 samples,
                 "scene lines",
             ),
@@ -508,7 +588,7 @@ impl SceneRenderer {
             bind_group,
             vertices: None,
             targets: None,
-            counts: (0, 0, 0),
+            counts: (0, 0, 0, 0),
             blit,
         }
     }
@@ -592,7 +672,14 @@ impl SceneRenderer {
                 light_dir: [l.x as f32, l.y as f32, l.z as f32, 0.0],
             }),
         );
-        let all: Vec<Vertex> = scene.opaque.iter().chain(&scene.translucent).chain(&scene.lines).copied().collect();
+        let all: Vec<Vertex> = scene
+            .opaque
+            .iter()
+            .chain(&scene.translucent)
+            .chain(&scene.lines)
+            .chain(&scene.backdrop)
+            .copied()
+            .collect();
         let bytes = bytemuck::cast_slice::<Vertex, u8>(&all);
         let need = (bytes.len() as u64).max(64);
         if self.vertices.as_ref().is_none_or(|(_, cap)| *cap < need) {
@@ -609,7 +696,12 @@ impl SceneRenderer {
         if !bytes.is_empty() {
             queue.write_buffer(vb, 0, bytes);
         }
-        self.counts = (scene.opaque.len() as u32, scene.translucent.len() as u32, scene.lines.len() as u32);
+        self.counts = (
+            scene.opaque.len() as u32,
+            scene.translucent.len() as u32,
+            scene.lines.len() as u32,
+            scene.backdrop.len() as u32,
+        );
         let t = self.targets.as_ref().expect("just made");
         let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
             label: Some("scene"),
@@ -645,7 +737,7 @@ impl SceneRenderer {
         });
         pass.set_bind_group(0, &self.bind_group, &[]);
         pass.set_vertex_buffer(0, vb.slice(..));
-        let (o, tr, li) = self.counts;
+        let (o, tr, li, bd) = self.counts;
         if o > 0 {
             pass.set_pipeline(&self.opaque);
             pass.draw(0..o, 0..1);
@@ -653,6 +745,10 @@ impl SceneRenderer {
         if li > 0 {
             pass.set_pipeline(&self.lines);
             pass.draw(o + tr..o + tr + li, 0..1);
+        }
+        if bd > 0 {
+            pass.set_pipeline(&self.backdrop);
+            pass.draw(o + tr + li..o + tr + li + bd, 0..1);
         }
         if tr > 0 {
             pass.set_pipeline(&self.translucent);

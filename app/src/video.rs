@@ -1,0 +1,486 @@
+//! The endoscope video pipeline: a capture thread per source that decodes
+//! frames into a newest-frame-wins slot, reconnects a source that fails, and
+//! says what it is doing. The UI thread only reads the newest frame; a
+//! stalled or vanished camera never blocks it, nor the control loop.
+//!
+//! Sources are [`FrameSource`]s: a camera through nokhwa ([`CameraSource`]),
+//! or anything else that yields RGBA frames (the tests' synthetic sources).
+//! Time comes from an injected clock, so that frame ages are deterministic
+//! in tests.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+/// Microseconds on the console's clock.
+pub type Clock = Arc<dyn Fn() -> u64 + Send + Sync>;
+
+/// One decoded frame, RGBA8, rows top to bottom.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    /// 1, 2, 3 … in capture order, over the feed's life.
+    pub seq: u64,
+    pub width: u32,
+    pub height: u32,
+    pub rgba: Arc<Vec<u8>>,
+    /// When the decoded frame was ready (console clock).
+    pub captured_us: u64,
+    /// Capture-to-ready time when the source stamps its frames.
+    pub source_latency_us: Option<u64>,
+}
+
+/// What a source hands over.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RawFrame {
+    pub width: u32,
+    pub height: u32,
+    pub rgba: Vec<u8>,
+    /// How long ago the sensor captured it, when the source knows.
+    pub age_at_delivery_us: Option<u64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum VideoError {
+    #[error("no camera {0}")]
+    NotFound(String),
+    #[error("the camera could not be opened: {0}")]
+    Open(String),
+    #[error("the camera stopped sending: {0}")]
+    Disconnected(String),
+    #[error("a frame could not be decoded: {0}")]
+    Decode(String),
+}
+
+/// A source of frames, made and used on its capture thread only (so that it
+/// need not be `Send`: nokhwa's camera is not).
+pub trait FrameSource {
+    fn name(&self) -> String;
+    /// Opens the device; returns its format in words and the formats it offers.
+    ///
+    /// # Errors
+    /// Why it cannot be opened.
+    fn open(&mut self) -> Result<(String, Vec<String>), VideoError>;
+    /// Blocks until the next frame.
+    ///
+    /// # Errors
+    /// The device is gone or sent something undecodable.
+    fn next_frame(&mut self) -> Result<RawFrame, VideoError>;
+}
+
+/// Newest frame wins: a producer replaces the frame, a reader takes the
+/// newest; nothing queues.
+#[derive(Debug, Default)]
+pub struct FrameSlot {
+    inner: Mutex<SlotInner>,
+}
+
+#[derive(Debug, Default)]
+struct SlotInner {
+    latest: Option<Arc<Frame>>,
+    /// Frames put in.
+    produced: u64,
+    /// Frames replaced before anyone read them.
+    replaced_unread: u64,
+    read_seq: u64,
+}
+
+impl FrameSlot {
+    pub fn put(&self, frame: Frame) {
+        let mut g = self.inner.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        if g.latest.as_ref().is_some_and(|f| f.seq > g.read_seq) {
+            g.replaced_unread += 1;
+        }
+        g.latest = Some(Arc::new(frame));
+        g.produced += 1;
+    }
+
+    /// The newest frame (the lock is held only to clone an `Arc`).
+    pub fn latest(&self) -> Option<Arc<Frame>> {
+        let mut g = self.inner.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        let f = g.latest.clone();
+        if let Some(f) = &f {
+            g.read_seq = g.read_seq.max(f.seq);
+        }
+        f
+    }
+
+    /// (frames put in, frames dropped unread).
+    pub fn counts(&self) -> (u64, u64) {
+        let g = self.inner.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        (g.produced, g.replaced_unread)
+    }
+}
+
+/// What a feed is doing.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FeedState {
+    Opening,
+    Streaming {
+        format: String,
+    },
+    /// Failed; the next attempt is at `retry_at_us`.
+    Lost {
+        reason: String,
+        attempt: u32,
+        retry_at_us: u64,
+    },
+    Stopped,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct FeedStatus {
+    pub source: String,
+    pub state: FeedState,
+    /// The formats the open device offers.
+    pub formats: Vec<String>,
+    /// Frames per second over the last second of frames.
+    pub fps: f64,
+}
+
+/// A capture thread and its slot.
+pub struct VideoFeed {
+    slot: Arc<FrameSlot>,
+    status: Arc<Mutex<FeedStatus>>,
+    stop: Arc<AtomicBool>,
+    clock: Clock,
+}
+
+/// How long a streaming feed may go without a frame before the screen says
+/// it stalled.
+pub const STALL_AFTER_US: u64 = 1_000_000;
+
+impl VideoFeed {
+    /// Starts a capture thread on the source `make` builds there, called
+    /// `name` on screen; a failed source is opened again after `retry` (real
+    /// time: the thread sleeps, nobody waits on it).
+    #[must_use]
+    pub fn start(name: &str, make: impl FnOnce() -> Box<dyn FrameSource> + Send + 'static, clock: Clock, retry: Duration) -> Self {
+        let slot = Arc::new(FrameSlot::default());
+        let status = Arc::new(Mutex::new(FeedStatus {
+            source: name.to_owned(),
+            state: FeedState::Opening,
+            formats: Vec::new(),
+            fps: 0.0,
+        }));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (s, st, stp, clk) = (slot.clone(), status.clone(), stop.clone(), clock.clone());
+        let spawned = std::thread::Builder::new().name("video capture".into()).spawn(move || {
+            let set = |f: &dyn Fn(&mut FeedStatus)| f(&mut st.lock().unwrap_or_else(std::sync::PoisonError::into_inner));
+            let mut source = make();
+            let mut seq = 0u64;
+            let mut attempt = 0u32;
+            let mut stamps = std::collections::VecDeque::new();
+            while !stp.load(Ordering::Relaxed) {
+                set(&|x| x.state = FeedState::Opening);
+                let failure = match source.open() {
+                    Err(e) => e,
+                    Ok((format, formats)) => {
+                        set(&|x| {
+                            x.state = FeedState::Streaming { format: format.clone() };
+                            x.formats = formats.clone();
+                        });
+                        loop {
+                            if stp.load(Ordering::Relaxed) {
+                                set(&|x| x.state = FeedState::Stopped);
+                                return;
+                            }
+                            match source.next_frame() {
+                                Ok(raw) => {
+                                    attempt = 0;
+                                    seq += 1;
+                                    let now = clk();
+                                    stamps.push_back(now);
+                                    while stamps.front().is_some_and(|&t| now.saturating_sub(t) > 1_000_000) {
+                                        stamps.pop_front();
+                                    }
+                                    let fps = if stamps.len() > 1 {
+                                        (stamps.len() - 1) as f64 / ((now - stamps[0]) as f64 * 1e-6).max(1e-6)
+                                    } else {
+                                        0.0
+                                    };
+                                    set(&|x| x.fps = fps);
+                                    if raw.rgba.len() != (raw.width as usize) * (raw.height as usize) * 4 {
+                                        continue;
+                                    }
+                                    s.put(Frame {
+                                        seq,
+                                        width: raw.width,
+                                        height: raw.height,
+                                        rgba: Arc::new(raw.rgba),
+                                        captured_us: now,
+                                        source_latency_us: raw.age_at_delivery_us,
+                                    });
+                                }
+                                // one bad frame is skipped; the stream goes on
+                                Err(VideoError::Decode(_)) => {}
+                                Err(e) => break e,
+                            }
+                        }
+                    }
+                };
+                attempt += 1;
+                let retry_at_us = clk() + retry.as_micros() as u64;
+                set(&|x| {
+                    x.state = FeedState::Lost {
+                        reason: failure.to_string(),
+                        attempt,
+                        retry_at_us,
+                    };
+                    x.fps = 0.0;
+                });
+                stamps.clear();
+                // sleep in slices so that a stop is seen soon
+                let until = std::time::Instant::now() + retry;
+                while std::time::Instant::now() < until && !stp.load(Ordering::Relaxed) {
+                    std::thread::sleep(Duration::from_millis(20).min(retry));
+                }
+            }
+            set(&|x| x.state = FeedState::Stopped);
+        });
+        if let Err(e) = spawned {
+            *status.lock().unwrap_or_else(std::sync::PoisonError::into_inner) = FeedStatus {
+                source: "video".into(),
+                state: FeedState::Lost {
+                    reason: format!("no capture thread: {e}"),
+                    attempt: 1,
+                    retry_at_us: u64::MAX,
+                },
+                formats: Vec::new(),
+                fps: 0.0,
+            };
+        }
+        Self { slot, status, stop, clock }
+    }
+
+    #[must_use]
+    pub fn latest(&self) -> Option<Arc<Frame>> {
+        self.slot.latest()
+    }
+
+    #[must_use]
+    pub fn status(&self) -> FeedStatus {
+        self.status.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone()
+    }
+
+    #[must_use]
+    pub fn slot(&self) -> &FrameSlot {
+        &self.slot
+    }
+
+    /// The sentence the screen shows over the video, if any: the feed is
+    /// opening, lost, or has sent nothing for [`STALL_AFTER_US`].
+    #[must_use]
+    pub fn message(&self) -> Option<String> {
+        let now = (self.clock)();
+        let st = self.status();
+        match &st.state {
+            FeedState::Opening => Some(format!("Opening {} …", st.source)),
+            FeedState::Stopped => Some(format!("{}: stopped", st.source)),
+            FeedState::Lost {
+                reason,
+                attempt,
+                retry_at_us,
+            } => Some(format!(
+                "{}: {reason}. Retrying in {:.0} s (attempt {attempt}). The robot is not affected.",
+                st.source,
+                (retry_at_us.saturating_sub(now) as f64 * 1e-6).ceil()
+            )),
+            FeedState::Streaming { .. } => {
+                let age = self.latest().map(|f| now.saturating_sub(f.captured_us));
+                match age {
+                    None if st.fps == 0.0 => Some(format!("{}: waiting for the first image …", st.source)),
+                    Some(a) if a > STALL_AFTER_US => Some(format!(
+                        "{}: no new image for {:.1} s (camera stalled?). The robot is not affected.",
+                        st.source,
+                        a as f64 * 1e-6
+                    )),
+                    _ => None,
+                }
+            }
+        }
+    }
+}
+
+impl Drop for VideoFeed {
+    /// Asks the thread to end; never waits for it (it may be blocked in a
+    /// stalled driver).
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+    }
+}
+
+/// Writes `frame` as a PNG named `endoscope-YYYYMMDD-HHMMSS.mmm.png` (UTC)
+/// in `dir`, and returns the path. The name's time is passed in.
+///
+/// # Errors
+/// The directory cannot be made or the file written, in words.
+pub fn save_snapshot(
+    dir: &std::path::Path,
+    width: u32,
+    height: u32,
+    rgba: &[u8],
+    at: jiff::Timestamp,
+) -> Result<std::path::PathBuf, String> {
+    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    let name = format!("endoscope-{}.png", at.strftime("%Y%m%d-%H%M%S%.3f"));
+    let path = dir.join(name);
+    let img =
+        image::RgbaImage::from_raw(width, height, rgba.to_vec()).ok_or_else(|| "the frame's size does not match its pixels".to_owned())?;
+    // write beside, then rename: a half-written PNG never carries the name
+    let tmp = path.with_extension("png.part");
+    img.save_with_format(&tmp, image::ImageFormat::Png)
+        .map_err(|e| format!("cannot write {}: {e}", tmp.display()))?;
+    std::fs::rename(&tmp, &path).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    Ok(path)
+}
+
+/// Cameras the system offers (Video4Linux): (index, name). Empty with none.
+#[must_use]
+pub fn list_cameras() -> Vec<(u32, String)> {
+    match nokhwa::query(nokhwa::utils::ApiBackend::Auto) {
+        Ok(list) => list
+            .into_iter()
+            .filter_map(|c| match c.index() {
+                nokhwa::utils::CameraIndex::Index(i) => Some((*i, c.human_name())),
+                nokhwa::utils::CameraIndex::String(_) => None,
+            })
+            .collect(),
+        Err(_) => Vec::new(),
+    }
+}
+
+/// What format to ask a camera for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FormatRequest {
+    pub width: Option<u32>,
+    pub height: Option<u32>,
+    pub fps: Option<u32>,
+}
+
+/// A camera through nokhwa (V4L2 on Linux).
+pub struct CameraSource {
+    index: u32,
+    request: FormatRequest,
+    camera: Option<nokhwa::Camera>,
+}
+
+impl CameraSource {
+    #[must_use]
+    pub fn new(index: u32, request: FormatRequest) -> Self {
+        Self {
+            index,
+            request,
+            camera: None,
+        }
+    }
+}
+
+impl FrameSource for CameraSource {
+    fn name(&self) -> String {
+        format!("Camera {}", self.index)
+    }
+
+    fn open(&mut self) -> Result<(String, Vec<String>), VideoError> {
+        use nokhwa::pixel_format::RgbFormat;
+        use nokhwa::utils::{CameraFormat, CameraIndex, FrameFormat, RequestedFormat, RequestedFormatType, Resolution};
+        self.camera = None;
+        if !list_cameras().iter().any(|(i, _)| *i == self.index) {
+            return Err(VideoError::NotFound(format!("{} (no such video device)", self.index)));
+        }
+        let want = match (self.request.width, self.request.height) {
+            (Some(w), Some(h)) => RequestedFormatType::Closest(CameraFormat::new(
+                Resolution::new(w, h),
+                FrameFormat::MJPEG,
+                self.request.fps.unwrap_or(30),
+            )),
+            _ => match self.request.fps {
+                Some(f) => RequestedFormatType::HighestFrameRate(f),
+                None => RequestedFormatType::AbsoluteHighestFrameRate,
+            },
+        };
+        let mut cam = nokhwa::Camera::new(CameraIndex::Index(self.index), RequestedFormat::new::<RgbFormat>(want))
+            .map_err(|e| VideoError::Open(e.to_string()))?;
+        let formats = cam
+            .compatible_camera_formats()
+            .map(|v| {
+                v.iter()
+                    .map(|f| format!("{}x{} {} fps {}", f.width(), f.height(), f.frame_rate(), f.format()))
+                    .collect()
+            })
+            .unwrap_or_default();
+        cam.open_stream().map_err(|e| VideoError::Open(e.to_string()))?;
+        let f = cam.camera_format();
+        let name = format!("{}x{} {} fps {}", f.width(), f.height(), f.frame_rate(), f.format());
+        self.camera = Some(cam);
+        Ok((name, formats))
+    }
+
+    fn next_frame(&mut self) -> Result<RawFrame, VideoError> {
+        use nokhwa::pixel_format::RgbFormat;
+        let cam = self.camera.as_mut().ok_or_else(|| VideoError::Disconnected("not open".into()))?;
+        let buf = cam.frame().map_err(|e| {
+            self.camera = None;
+            VideoError::Disconnected(e.to_string())
+        })?;
+        let res = buf.resolution();
+        let rgba = if buf.source_frame_format() == nokhwa::utils::FrameFormat::MJPEG {
+            // nokhwa's MJPEG decoder needs mozjpeg (C, nasm); image's pure-Rust one does the same job
+            image::load_from_memory_with_format(buf.buffer(), image::ImageFormat::Jpeg)
+                .map_err(|e| VideoError::Decode(e.to_string()))?
+                .to_rgba8()
+        } else {
+            let rgb = buf.decode_image::<RgbFormat>().map_err(|e| VideoError::Decode(e.to_string()))?;
+            image::DynamicImage::ImageRgb8(rgb).to_rgba8()
+        };
+        let (width, height) = rgba.dimensions();
+        debug_assert!(width == res.width() || res.width() == 0);
+        Ok(RawFrame {
+            width,
+            height,
+            rgba: rgba.into_raw(),
+            age_at_delivery_us: None,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_slot_keeps_only_the_newest_frame_and_counts_the_dropped() {
+        let slot = FrameSlot::default();
+        let frame = |seq| Frame {
+            seq,
+            width: 1,
+            height: 1,
+            rgba: Arc::new(vec![0; 4]),
+            captured_us: seq * 10,
+            source_latency_us: None,
+        };
+        assert!(slot.latest().is_none());
+        for k in 1..=5 {
+            slot.put(frame(k));
+        }
+        assert_eq!(slot.latest().unwrap().seq, 5);
+        // frames 1..4 were replaced before being read
+        assert_eq!(slot.counts(), (5, 4));
+        slot.put(frame(6));
+        assert_eq!(slot.latest().unwrap().seq, 6);
+        assert_eq!(slot.counts(), (6, 4));
+    }
+
+    #[test]
+    fn snapshot_names_carry_the_time_and_the_file_is_a_png() {
+        let dir = std::env::temp_dir().join(format!("dissector-snap-{}", std::process::id()));
+        let at: jiff::Timestamp = "2026-12-13T08:09:10.123Z".parse().unwrap();
+        let px: Vec<u8> = (0..4 * 3 * 2).map(|k| k as u8).collect();
+        let path = save_snapshot(&dir, 3, 2, &px, at).unwrap();
+        assert_eq!(path.file_name().unwrap(), "endoscope-20261213-080910.123.png");
+        let back = image::open(&path).unwrap().to_rgba8();
+        assert_eq!(back.dimensions(), (3, 2));
+        assert_eq!(back.into_raw(), px);
+        assert!(save_snapshot(&dir, 4, 2, &px, at).is_err(), "a wrong size is refused");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

@@ -118,8 +118,14 @@ impl dissector_console::video::FrameSource for HangingCamera {
     fn name(&self) -> String {
         "Hanging camera".into()
     }
-    fn open(&mut self) -> Result<(String, Vec<String>), dissector_console::video::VideoError> {
-        Ok(("8x8".into(), Vec::new()))
+    fn open(&mut self) -> Result<(String, Vec<dissector_console::video::CameraMode>), dissector_console::video::VideoError> {
+        let mode = |fps| dissector_console::video::CameraMode {
+            width: 8,
+            height: 8,
+            fps,
+            label: format!("8x8 {fps} fps"),
+        };
+        Ok(("8x8 30 fps".into(), vec![mode(30), mode(15)]))
     }
     fn next_frame(&mut self) -> Result<dissector_console::video::RawFrame, dissector_console::video::VideoError> {
         if !self.sent {
@@ -167,6 +173,7 @@ fn a_stalled_camera_is_reported_while_the_console_stays_responsive() {
         h.run_steps(1);
     }
     assert_eq!(h.state().video_message(), None);
+    assert!(shows(&h, "Camera format"), "the camera's formats can be chosen");
     // the camera hangs: two seconds later the screen says so ...
     now.fetch_add(2_000_000, Ordering::SeqCst);
     h.run_steps(3);

@@ -26,9 +26,9 @@ impl FrameSource for Scripted {
     fn name(&self) -> String {
         "Synthetic".into()
     }
-    fn open(&mut self) -> Result<(String, Vec<String>), VideoError> {
+    fn open(&mut self) -> Result<(String, Vec<dissector_console::video::CameraMode>), VideoError> {
         self.opens.fetch_add(1, Ordering::SeqCst);
-        Ok(("4x2 synthetic".into(), vec!["4x2 synthetic".into()]))
+        Ok(("4x2 synthetic".into(), Vec::new()))
     }
     fn next_frame(&mut self) -> Result<RawFrame, VideoError> {
         match self.steps.lock().unwrap().recv() {

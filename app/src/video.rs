@@ -51,6 +51,16 @@ pub enum VideoError {
     Decode(String),
 }
 
+/// A format a camera offers.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CameraMode {
+    pub width: u32,
+    pub height: u32,
+    pub fps: u32,
+    /// In words, with the pixel format ("1280x720 30 fps MJPEG").
+    pub label: String,
+}
+
 /// A source of frames, made and used on its capture thread only (so that it
 /// need not be `Send`: nokhwa's camera is not).
 pub trait FrameSource {
@@ -59,7 +69,7 @@ pub trait FrameSource {
     ///
     /// # Errors
     /// Why it cannot be opened.
-    fn open(&mut self) -> Result<(String, Vec<String>), VideoError>;
+    fn open(&mut self) -> Result<(String, Vec<CameraMode>), VideoError>;
     /// Blocks until the next frame.
     ///
     /// # Errors
@@ -132,7 +142,7 @@ pub struct FeedStatus {
     pub source: String,
     pub state: FeedState,
     /// The formats the open device offers.
-    pub formats: Vec<String>,
+    pub formats: Vec<CameraMode>,
     /// Frames per second over the last second of frames.
     pub fps: f64,
 }
@@ -380,7 +390,7 @@ impl FrameSource for CameraSource {
         format!("Camera {}", self.index)
     }
 
-    fn open(&mut self) -> Result<(String, Vec<String>), VideoError> {
+    fn open(&mut self) -> Result<(String, Vec<CameraMode>), VideoError> {
         use nokhwa::pixel_format::RgbFormat;
         use nokhwa::utils::{CameraFormat, CameraIndex, FrameFormat, RequestedFormat, RequestedFormatType, Resolution};
         self.camera = None;
@@ -404,7 +414,12 @@ impl FrameSource for CameraSource {
             .compatible_camera_formats()
             .map(|v| {
                 v.iter()
-                    .map(|f| format!("{}x{} {} fps {}", f.width(), f.height(), f.frame_rate(), f.format()))
+                    .map(|f| CameraMode {
+                        width: f.width(),
+                        height: f.height(),
+                        fps: f.frame_rate(),
+                        label: format!("{}x{} {} fps {}", f.width(), f.height(), f.frame_rate(), f.format()),
+                    })
                     .collect()
             })
             .unwrap_or_default();

@@ -8,7 +8,7 @@ use crate::control::{Mode, SegmentSel, Snapshot};
 use crate::endoscope::{EndoscopeRenderer, Output};
 use crate::video::{CameraSource, Clock, FrameSource, VideoFeed};
 use dissector_core::{Joints, Robot};
-use egui::{Color32, Pos2, RichText, Vec2};
+use egui::{Color32, Pos2, Vec2};
 use nalgebra::{Isometry3, Vector3};
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
@@ -236,11 +236,25 @@ impl VideoPanel {
             && !st.formats.is_empty()
             && let crate::video::FeedState::Streaming { format } = &st.state
         {
-            ui.label(
-                RichText::new(format!("{format} · offers {}", st.formats.join(", ")))
-                    .size(11.0)
-                    .color(Color32::GRAY),
-            );
+            // the camera's formats: choosing one reopens it in that format
+            let mut chosen = None;
+            egui::ComboBox::from_label("Camera format")
+                .selected_text(format.as_str())
+                .show_ui(ui, |ui| {
+                    for m in &st.formats {
+                        if ui.selectable_label(m.label == *format, &m.label).clicked() {
+                            chosen = Some(m.clone());
+                        }
+                    }
+                });
+            if let Some(m) = chosen {
+                self.cfg.request = crate::video::FormatRequest {
+                    width: Some(m.width),
+                    height: Some(m.height),
+                    fps: Some(m.fps),
+                };
+                self.select(self.source);
+            }
         }
     }
 

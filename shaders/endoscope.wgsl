@@ -25,7 +25,8 @@ struct Uniforms {
     cam_z: vec4<f32>,
     // x: tan(vertical fov / 2), y: aspect (w / h), z: light falloff (mm), w: far (mm)
     optics: vec4<f32>,
-    // x, y: image size in pixels; z: 1 = geometry output (tests); w: unused
+    // x, y: image size in pixels; z: 1 = geometry output (tests); w: 1 when
+    // the camera is in the lumen's free space (the same for every pixel)
     image: vec4<f32>,
     // xyz: clot centre, w: clot radius (0: no clot)
     clot: vec4<f32>,
@@ -34,7 +35,8 @@ struct Uniforms {
     vessels: array<Vessel, 8>,
 };
 
-@group(0) @binding(0) var<uniform> u: Uniforms;
+// read-only storage rather than uniform: see app/src/endoscope.rs
+@group(0) @binding(0) var<storage, read> u: Uniforms;
 
 @vertex
 fn vs_main(@builtin(vertex_index) i: u32) -> @builtin(position) vec4<f32> {
@@ -42,33 +44,6 @@ fn vs_main(@builtin(vertex_index) i: u32) -> @builtin(position) vec4<f32> {
     let x = f32(i32(i & 1u) * 4 - 1);
     let y = f32(i32(i >> 1u) * 4 - 1);
     return vec4<f32>(x, y, 0.0, 1.0);
-}
-
-// clearance to vessel k's wall (positive inside it)
-fn vessel_clearance(k: u32, p: vec3<f32>) -> f32 {
-    let v = u.vessels[k];
-    let ab = v.b.xyz - v.a.xyz;
-    let t = clamp(dot(p - v.a.xyz, ab) / dot(ab, ab), 0.0, 1.0);
-    return v.a.w - length(p - (v.a.xyz + ab * t));
-}
-
-fn wall(p: vec3<f32>) -> f32 {
-    var m = -1e9;
-    for (var k = 0u; k < u.counts.x; k++) {
-        m = max(m, vessel_clearance(k, p));
-    }
-    return m;
-}
-
-fn clot_distance(p: vec3<f32>) -> f32 {
-    if (u.clot.w <= 0.0) {
-        return 1e9;
-    }
-    return length(p - u.clot.xyz) - u.clot.w;
-}
-
-fn free_space(p: vec3<f32>) -> f32 {
-    return min(wall(p), clot_distance(p));
 }
 
 // Surface ids in the geometry output: 0 nothing, 1 + k vessel k's wall, 15 the clot.
@@ -113,8 +88,11 @@ fn vessel_interval(k: u32, o: vec3<f32>, d: vec3<f32>) -> vec2<f32> {
                 let s1 = (l2 - caoc) / card;
                 c0 = max(c0, min(s0, s1));
                 c1 = min(c1, max(s0, s1));
-            } else if (caoc < 0.0 || caoc > l2) {
-                c1 = c0 - 1.0;
+            } else {
+                // parallel to the axis: inside the slab or not. A select,
+                // not a branch: a condition on uniforms alone makes lavapipe
+                // compile the shader anew for each camera position.
+                c1 = select(c0 - 1.0, c1, caoc >= 0.0 && caoc <= l2);
             }
             if (c0 <= c1) {
                 lo = min(lo, c0);
@@ -170,7 +148,9 @@ fn axis_point(k: u32, p: vec3<f32>) -> vec3<f32> {
 }
 
 fn gamma(c: vec3<f32>) -> vec3<f32> {
-    return pow(clamp(c, vec3<f32>(0.0), vec3<f32>(1.0)), vec3<f32>(1.0 / 2.2));
+    // sqrt: within a few percent of the 1/2.2 power, and far cheaper on a
+    // software rasteriser
+    return sqrt(clamp(c, vec3<f32>(0.0), vec3<f32>(1.0)));
 }
 
 @fragment
@@ -186,7 +166,7 @@ fn fs_main(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
     let o = u.cam_origin.xyz;
     let geometry = u.image.z > 0.5;
 
-    if (free_space(o) <= 0.0) {
+    if (u.image.w < 0.5) {
         // the lens against the wall (or in the clot): a red-out
         if (geometry) {
             return vec4<f32>(0.0, 0.0, 0.0, 1.0);
@@ -236,12 +216,19 @@ fn fs_main(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
     } else {
         // intima: red, with a faint mottling so that motion is visible
         // (faded with distance, where it would only alias)
-        let m = sin(p.x * 0.9 + 2.0 * sin(p.y * 0.5)) * sin(p.z * 0.7 + 1.5 * sin(p.x * 0.45));
+        let m = sin(p.x * 0.9 + 2.0 * sin(p.y * 0.5)) * sin(p.z * 0.7 + p.y * 0.3);
         let fade = 1.0 / (1.0 + t / 15.0);
         albedo = vec3<f32>(0.78, 0.20, 0.17) * (1.0 + 0.12 * m * fade);
     }
     let r = reflect(dir, n);
-    let spec = pow(max(dot(r, -dir), 0.0), 30.0) * 0.35 * light;
+    // the highlight: cos^32 by five squarings
+    var h = max(dot(r, -dir), 0.0);
+    h = h * h;
+    h = h * h;
+    h = h * h;
+    h = h * h;
+    h = h * h;
+    let spec = h * 0.35 * light;
     var c = albedo * (0.01 + 2.0 * lambert * light) + vec3<f32>(spec);
     // the lens' vignette
     let v = length(ndc * vec2<f32>(u.optics.y, 1.0)) / max(u.optics.y, 1.0);

@@ -129,11 +129,15 @@ impl EndoscopeRenderer {
             label: Some("endoscope.wgsl"),
             source: wgpu::ShaderSource::Wgsl(ENDOSCOPE_WGSL.into()),
         });
-        let (bgl, uniforms, bind_group) = scene::uniform_binding(
+        // A storage buffer, not a uniform one: lavapipe (the software
+        // Vulkan) compiles a new shader variant for new uniform values that
+        // steer control flow, and the camera moves every frame.
+        let (bgl, uniforms, bind_group) = scene::buffer_binding(
             device,
-            "endoscope uniforms",
+            "endoscope parameters",
             std::mem::size_of::<Uniforms>() as u64,
             wgpu::ShaderStages::FRAGMENT,
+            true,
         );
         let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
             label: Some("endoscope"),
@@ -339,7 +343,11 @@ impl EndoscopeRenderer {
                 size.0 as f32,
                 size.1 as f32,
                 if output == Output::Geometry { 1.0 } else { 0.0 },
-                0.0,
+                if phantom.free_mm(&nalgebra::Point3::from(base_from_camera.translation.vector)) > 0.0 {
+                    1.0
+                } else {
+                    0.0
+                },
             ],
             clot: phantom.clot.map_or([0.0; 4], |c| v4(&c.center_in_base.coords, c.radius_mm)),
             counts: [phantom.vessels.len().min(MAX_VESSELS) as u32, 0, 0, 0],

@@ -409,13 +409,29 @@ pub fn uniform_binding(
     size: u64,
     visibility: wgpu::ShaderStages,
 ) -> (wgpu::BindGroupLayout, wgpu::Buffer, wgpu::BindGroup) {
+    buffer_binding(device, label, size, visibility, false)
+}
+
+/// As [`uniform_binding`], or a read-only storage buffer with `storage`.
+#[must_use]
+pub fn buffer_binding(
+    device: &wgpu::Device,
+    label: &str,
+    size: u64,
+    visibility: wgpu::ShaderStages,
+    storage: bool,
+) -> (wgpu::BindGroupLayout, wgpu::Buffer, wgpu::BindGroup) {
     let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
         label: Some(label),
         entries: &[wgpu::BindGroupLayoutEntry {
             binding: 0,
             visibility,
             ty: wgpu::BindingType::Buffer {
-                ty: wgpu::BufferBindingType::Uniform,
+                ty: if storage {
+                    wgpu::BufferBindingType::Storage { read_only: true }
+                } else {
+                    wgpu::BufferBindingType::Uniform
+                },
                 has_dynamic_offset: false,
                 min_binding_size: None,
             },
@@ -425,7 +441,11 @@ pub fn uniform_binding(
     let buffer = device.create_buffer(&wgpu::BufferDescriptor {
         label: Some(label),
         size,
-        usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        usage: if storage {
+            wgpu::BufferUsages::STORAGE
+        } else {
+            wgpu::BufferUsages::UNIFORM
+        } | wgpu::BufferUsages::COPY_DST,
         mapped_at_creation: false,
     });
     let group = device.create_bind_group(&wgpu::BindGroupDescriptor {

@@ -75,7 +75,7 @@ impl ConsoleApp {
         let panel = crate::video_view::VideoPanel::new(video, demo, clock, wgpu);
         // A software rasteriser draws the 3D view at half resolution (a
         // quarter of the pixels), scaled up: it is the secondary view.
-        let view_scale = if std::env::var_os("XX_FULL").is_none() && wgpu.is_some_and(|rs| rs.adapter.get_info().device_type == wgpu::DeviceType::Cpu) {
+        let view_scale = if wgpu.is_some_and(|rs| rs.adapter.get_info().device_type == wgpu::DeviceType::Cpu) {
             0.5
         } else {
             1.0

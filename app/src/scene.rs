@@ -229,7 +229,7 @@ impl Scene {
     /// The vessel phantom: each vessel a translucent tube, the clot a sphere
     /// (into [`Scene::backdrop`]).
     pub fn phantom(&mut self, phantom: &dissector_core::phantom::Phantom) {
-        const SIDES: usize = 32;
+        const SIDES: usize = 24;
         let wall = [0.95, 0.45, 0.45, 0.12];
         for v in &phantom.vessels {
             let axis = v.direction();
@@ -237,7 +237,9 @@ impl Scene {
             let u = axis.cross(&helper).normalize();
             let w = axis.cross(&u);
             let len = (v.to_in_base - v.from_in_base).norm();
-            let rings = (len / 5.0).ceil().max(1.0) as usize;
+            // straight: one ring of quads end to end (a software rasteriser
+            // pays per triangle)
+            let rings = 1;
             for i in 0..rings {
                 let (t0, t1) = (i as f64 / rings as f64 * len, (i + 1) as f64 / rings as f64 * len);
                 for k in 0..SIDES {

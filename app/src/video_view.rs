@@ -95,8 +95,8 @@ const GREEN: Color32 = Color32::from_rgb(90, 230, 130);
 const AMBER: Color32 = Color32::from_rgb(255, 195, 60);
 const RED: Color32 = Color32::from_rgb(255, 80, 70);
 const WHITE: Color32 = Color32::from_rgb(240, 240, 240);
-/// How often the simulated endoscope is drawn at most.
-const SIM_PERIOD: Duration = Duration::from_millis(33);
+/// How often the simulated endoscope is drawn at most (25 images a second).
+const SIM_PERIOD: Duration = Duration::from_millis(40);
 
 impl VideoPanel {
     /// The panel on its configured source; `demo` picks the simulated
@@ -408,15 +408,21 @@ impl VideoPanel {
             match shown {
                 Shown::Simulated { draw, .. } => {
                     let ppp = ui.ctx().pixels_per_point();
+                    // only the pixels the turned, zoomed image covers (a
+                    // software rasteriser pays for every one)
+                    let (sin, cos) = (rot.sin().abs(), rot.cos().abs());
+                    let z = self.zoom as f32;
+                    let bbox = egui::vec2(z * (size.x * cos + size.y * sin), z * (size.x * sin + size.y * cos));
+                    let area = egui::Rect::from_center_size(rect.center(), bbox.min(rect.size()));
                     ui.painter().add(egui_wgpu::Callback::new_paint_callback(
-                        rect,
+                        area,
                         SimCallback {
                             draw: draw.clone(),
                             placement: crate::endoscope::Placement {
-                                fit: [size.x / rect.width(), size.y / rect.height()],
+                                fit: [size.x / area.width(), size.y / area.height()],
                                 zoom: self.zoom as f32,
                                 turn_rad: rot,
-                                panel_px: [rect.width() * ppp, rect.height() * ppp],
+                                panel_px: [area.width() * ppp, area.height() * ppp],
                             },
                         },
                     ));
@@ -608,7 +614,9 @@ impl Shown {
 
 /// Text on a dark box, readable over a dark red image.
 fn hud_text(painter: &egui::Painter, at: Pos2, align: egui::Align2, text: &str, size: f32, color: Color32) {
-    let galley = painter.layout_no_wrap(text.to_owned(), egui::FontId::proportional(size), color);
+    // wrapped to the panel (the painter's clip rect), less the box's margins
+    let width = (painter.clip_rect().width() - 24.0).max(40.0);
+    let galley = painter.layout(text.to_owned(), egui::FontId::proportional(size), color, width);
     let rect = align.anchor_size(at, galley.size()).expand2(egui::vec2(6.0, 3.0));
     painter.rect_filled(rect, 4.0, HUD_BG);
     painter.galley(rect.min + egui::vec2(6.0, 3.0), galley, color);

@@ -33,3 +33,11 @@ if ! command -v cargo >/dev/null 2>&1; then
   echo "ensure-deps: cargo not found; this project builds with the machine's Rust toolchain (1.95)" >&2
   exit 1
 fi
+
+# The tests read recordings back with an independent MCAP reader: the `mcap`
+# Python package (PyPI).
+if ! python3 -c 'import mcap' >/dev/null 2>&1; then
+  echo "ensure-deps: installing the mcap Python package"
+  python3 -m pip install --quiet --disable-pip-version-check mcap 2>&1 | grep -v "WARNING: Running pip as the 'root' user" || true
+  python3 -c 'import mcap' || { echo "ensure-deps: could not install the mcap Python package" >&2; exit 1; }
+fi

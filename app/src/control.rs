@@ -25,7 +25,8 @@ pub enum Mode {
     Tip,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
 pub enum SegmentSel {
     Proximal,
     Distal,
@@ -42,7 +43,7 @@ impl SegmentSel {
 }
 
 /// Where the current input comes from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub enum InputSource {
     None,
     Keyboard,
@@ -52,7 +53,7 @@ pub enum InputSource {
 }
 
 /// One sample of an input device, stamped with the time it was taken.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct InputSample {
     pub t_us: u64,
     pub source: InputSource,
@@ -284,6 +285,10 @@ pub struct Controller {
     clearance: Option<dissector_core::phantom::Clearance>,
     clot_distance_mm: Option<f64>,
     last_env_us: u64,
+    /// Where the session is recorded, if it is.
+    recorder: Option<crate::record::RecordSink>,
+    last_recorded_input_us: Option<u64>,
+    last_stats_record_us: u64,
 }
 
 /// How often the tube's clearance to the phantom is measured.
@@ -364,17 +369,90 @@ impl Controller {
             clearance: None,
             clot_distance_mm: None,
             last_env_us: 0,
+            recorder: None,
+            last_recorded_input_us: None,
+            last_stats_record_us: 0,
         };
         c.say(0, Severity::Info, format!("Console started on {}.", c.device.link().describe()));
         c
     }
 
     fn say(&mut self, t_us: u64, severity: Severity, text: String) {
+        if let Some(r) = &self.recorder {
+            r.emit(crate::record::Record::Log(crate::record::LogRecord {
+                t_us,
+                severity: format!("{severity:?}"),
+                text: text.clone(),
+            }));
+        }
         if self.log.len() >= 200 {
             self.log.pop_front();
         }
         self.log.push_back(LogLine { t_us, severity, text });
         self.log_shared.replace(None);
+    }
+
+    /// A line for the log, from outside the loop (before it runs).
+    pub fn inform(&mut self, t_us: u64, text: String) {
+        self.say(t_us, Severity::Info, text);
+    }
+
+    /// A warning for the log, from outside the loop (before it runs).
+    pub fn warn(&mut self, t_us: u64, text: String) {
+        self.say(t_us, Severity::Warning, text);
+    }
+
+    /// Records the session: every tick, input, log line, fault and the loop
+    /// figures go to `sink` (never waiting for it).
+    pub fn set_recorder(&mut self, sink: Option<crate::record::RecordSink>) {
+        self.recorder = sink;
+    }
+
+    fn record_tick(&mut self, now_us: u64, d: &DeviceSnapshot, input: Option<&InputSample>) {
+        use crate::record::{Record, StatsRecord, TickRecord};
+        let Some(r) = &self.recorder else { return };
+        if let Some(i) = input
+            && self.last_recorded_input_us != Some(i.t_us)
+        {
+            self.last_recorded_input_us = Some(i.t_us);
+            r.emit(Record::Input(*i));
+        }
+        let cpt = self.robot.transmission.magnetic_counts_per_turn;
+        let motor_targets = d.commanded.map(|c| {
+            let counts = Robot::counts_from_motor_angles(&self.robot.motor_angles(&self.robot.in_force(&c)), cpt);
+            counts.map(|x| x as i32)
+        });
+        r.emit(Record::Tick(TickRecord {
+            t_us: now_us,
+            mode: if self.mode == Mode::Tip { "tip" } else { "segment" },
+            segment: self.segment.name(),
+            deadman: input.is_some(),
+            enabled: d.enabled,
+            estop: d.estop,
+            commanded: d.commanded,
+            measured: d.measured,
+            motor_targets,
+            magnetic_counts: d.telemetry.as_ref().map(|t| t.motors.map(|m| m.magnetic_counts)),
+            ik_status: (self.mode == Mode::Tip)
+                .then_some(self.ik_status)
+                .flatten()
+                .map(|s| format!("{s:?}")),
+            out_of_reach: self.out_of_reach,
+            work_us: self.work.back().copied().unwrap_or(0.0),
+        }));
+        if now_us.saturating_sub(self.last_stats_record_us) >= 1_000_000 {
+            self.last_stats_record_us = now_us;
+            let st = self.stats(now_us);
+            r.emit(Record::Stats(StatsRecord {
+                t_us: now_us,
+                rate_hz: st.rate_hz,
+                jitter_p99_us: st.jitter_p99_us,
+                overruns: st.overruns,
+                late_ticks: st.late_ticks,
+                latency_p99_us: st.latency_p99_us,
+                work_p99_us: st.work_p99_us,
+            }));
+        }
     }
 
     /// The vessel phantom around the tube (demo mode): the loop measures the
@@ -630,6 +708,13 @@ impl Controller {
         if d.faults.len() > self.seen_faults {
             let new: Vec<String> = d.faults[self.seen_faults..].iter().map(ToString::to_string).collect();
             for text in new {
+                if let Some(r) = &self.recorder {
+                    r.emit(crate::record::Record::Fault(crate::record::LogRecord {
+                        t_us: now_us,
+                        severity: "Error".into(),
+                        text: text.clone(),
+                    }));
+                }
                 self.say(now_us, Severity::Error, text);
             }
         }
@@ -652,6 +737,7 @@ impl Controller {
             self.last_env_us = now_us;
             self.measure_environment(now_us, &j);
         }
+        self.record_tick(now_us, &d, input.as_ref());
         self.last_input = input;
         self.last_device = Some(d);
     }

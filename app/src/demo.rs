@@ -36,6 +36,20 @@ pub struct DemoArgs {
     /// Control rate, Hz.
     #[arg(long, default_value_t = 1000.0)]
     rate_hz: f64,
+    /// Record the session in MCAP: a file, or a folder for a file named by
+    /// date, time and unit serial.
+    #[arg(long, value_name = "FILE")]
+    record: Option<std::path::PathBuf>,
+}
+
+/// The recording's path: `target` itself, or a new name in it when it is a folder.
+#[must_use]
+pub fn recording_path(target: &std::path::Path, unit_serial: &str) -> std::path::PathBuf {
+    if target.is_dir() {
+        target.join(crate::record::file_name(jiff::Timestamp::now(), unit_serial))
+    } else {
+        target.to_owned()
+    }
 }
 
 /// A scripted operator for the headless run: holds the deadman and circles
@@ -66,6 +80,7 @@ pub fn run(args: DemoArgs) -> ExitCode {
         return crate::gui::run(crate::gui::Options {
             device: crate::config::DeviceConfig::default(),
             frame_stats: false,
+            record_dir: Some("recordings".into()),
         });
     }
     let valid = args.seconds.is_finite() && args.seconds > 0.0 && args.rate_hz.is_finite() && (10.0..=5000.0).contains(&args.rate_hz);
@@ -80,6 +95,28 @@ pub fn run(args: DemoArgs) -> ExitCode {
     };
     let mut controller = Controller::new(demo_device(Robot::default(), 1), cfg, true);
     controller.set_phantom(Some(dissector_core::phantom::Phantom::default()));
+    let recorder = match &args.record {
+        None => None,
+        Some(target) => {
+            let path = recording_path(target, "SIM-DEMO");
+            let meta = [
+                ("unit_serial", "SIM-DEMO".to_owned()),
+                ("mode", "demo --headless".to_owned()),
+                ("started_utc", jiff::Timestamp::now().to_string()),
+                ("console", env!("CARGO_PKG_VERSION").to_owned()),
+            ];
+            match crate::record::Recorder::start(&path, &meta) {
+                Ok(r) => {
+                    controller.set_recorder(Some(r.sink()));
+                    Some(r)
+                }
+                Err(e) => {
+                    eprintln!("dissector-console demo: {e}");
+                    return ExitCode::from(2);
+                }
+            }
+        }
+    };
     let start = Instant::now();
     let handle = control::spawn(controller, vec![Box::new(ScriptedStick { start })], start);
     handle.send(Intent::SelectSegment(SegmentSel::Distal));
@@ -89,6 +126,13 @@ pub fn run(args: DemoArgs) -> ExitCode {
     std::thread::sleep(total - total / 2);
     let snap = handle.latest();
     drop(handle);
+    let recording = recorder.map(|r| {
+        let path = r.path().display().to_string();
+        match r.finish() {
+            Ok(n) => json!({ "path": path, "messages": n }),
+            Err(e) => json!({ "path": path, "error": e.to_string() }),
+        }
+    });
     let Some(s) = snap else {
         eprintln!("dissector-console demo: the control loop produced no snapshot");
         return ExitCode::from(1);
@@ -109,6 +153,7 @@ pub fn run(args: DemoArgs) -> ExitCode {
         "faults": faults,
         "warnings": s.log.iter().filter(|l| l.severity != Severity::Info).map(|l| l.text.clone()).collect::<Vec<_>>(),
         "ik_status": s.ik_status.map(|x| format!("{x:?}")),
+        "recording": recording,
     });
     println!("{doc}");
     if faults.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(1) }

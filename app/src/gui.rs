@@ -20,6 +20,8 @@ pub struct Options {
     pub device: crate::config::DeviceConfig,
     /// Print the screen's frame rate to stderr every 10 s.
     pub frame_stats: bool,
+    /// Record the session into this folder.
+    pub record_dir: Option<std::path::PathBuf>,
 }
 
 /// The console window.
@@ -697,6 +699,38 @@ pub fn run(opts: Options) -> ExitCode {
     controller.expect_unit(opts.device.unit_serial.clone());
     // the simulated tube moves in the phantom; a real one in a patient
     controller.set_phantom(demo.then(|| opts.device.video.phantom.clone()));
+    // Every session is recorded; a recording that cannot start is said, and
+    // the console runs on.
+    let serial = if demo {
+        "SIM-DEMO".to_owned()
+    } else {
+        opts.device.unit_serial.clone().unwrap_or_else(|| "unit".into())
+    };
+    let recorder = opts.record_dir.as_ref().and_then(|dir| {
+        let started = std::fs::create_dir_all(dir)
+            .map_err(|e| format!("cannot create {}: {e}", dir.display()))
+            .and_then(|()| {
+                let path = dir.join(crate::record::file_name(jiff::Timestamp::now(), &serial));
+                let meta = [
+                    ("unit_serial", serial.clone()),
+                    ("mode", if demo { "demo" } else { "teleoperation" }.to_owned()),
+                    ("started_utc", jiff::Timestamp::now().to_string()),
+                    ("console", env!("CARGO_PKG_VERSION").to_owned()),
+                ];
+                crate::record::Recorder::start(&path, &meta).map_err(|e| e.to_string())
+            });
+        match started {
+            Ok(r) => {
+                controller.set_recorder(Some(r.sink()));
+                controller.inform(0, format!("Recording this session to {}.", r.path().display()));
+                Some(r)
+            }
+            Err(e) => {
+                controller.warn(0, format!("This session is not recorded: {e}"));
+                None
+            }
+        }
+    });
     let mut pollers: Vec<Box<dyn control::InputPoller>> = crate::input::gamepad_poller(opts.device.gamepad.clone()).into_iter().collect();
     if let Some(j) = &opts.device.joystick {
         match crate::input::JoystickPoller::bind(j) {
@@ -745,6 +779,13 @@ pub fn run(opts: Options) -> ExitCode {
             Ok(Box::new(app))
         }),
     );
+    if let Some(r) = recorder {
+        let path = r.path().display().to_string();
+        match r.finish() {
+            Ok(n) => eprintln!("dissector-console: {n} messages recorded in {path}"),
+            Err(e) => eprintln!("dissector-console: {e}"),
+        }
+    }
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -10,6 +10,7 @@ pub mod gui;
 pub mod input;
 pub mod joystick_cmd;
 pub mod kin;
+pub mod record;
 pub mod scene;
 pub mod sim_cmd;
 pub mod video;

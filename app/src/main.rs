@@ -25,6 +25,12 @@ struct Cli {
     /// Device configuration (transport, unit, input mapping).
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
+    /// Folder the session is recorded into (MCAP, named by date, time and unit).
+    #[arg(long, value_name = "DIR", default_value = "recordings")]
+    record_dir: PathBuf,
+    /// Do not record the session.
+    #[arg(long)]
+    no_record: bool,
 }
 
 #[derive(Debug, Subcommand)]
@@ -62,6 +68,7 @@ fn main() -> ExitCode {
             gui::run(gui::Options {
                 device,
                 frame_stats: cli.frame_stats,
+                record_dir: (!cli.no_record).then_some(cli.record_dir),
             })
         }
     }

@@ -1,0 +1,396 @@
+//! Session recording in MCAP (the format Foxglove and the `mcap` tools
+//! read): one channel per kind of record, JSON messages with a JSON schema
+//! each, chunked, and flushed at least once a second so that a killed
+//! process loses at most the last second.
+//!
+//! The control loop never writes a file: it hands records to a bounded
+//! channel without waiting (a full channel drops the record and counts it);
+//! the named `recorder` thread writes them.
+
+use serde::Serialize;
+use serde_json::json;
+use std::io::{BufWriter, Seek, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
+use std::time::{Duration, Instant};
+
+/// One record of the session. Times are the console clock, microseconds.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum Record {
+    /// Every control tick.
+    Tick(TickRecord),
+    /// A new input sample.
+    Input(crate::control::InputSample),
+    /// A log line (mode changes, faults, warnings are all said there).
+    Log(LogRecord),
+    /// A new fault of the device.
+    Fault(LogRecord),
+    /// Loop figures, once a second.
+    Stats(StatsRecord),
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TickRecord {
+    pub t_us: u64,
+    pub mode: &'static str,
+    pub segment: &'static str,
+    pub deadman: bool,
+    pub enabled: bool,
+    pub estop: bool,
+    /// Joints sent to the unit (mm, rad), if any.
+    pub commanded: Option<dissector_core::Joints>,
+    /// Joints measured from the magnetic encoders.
+    pub measured: Option<dissector_core::Joints>,
+    /// Motor targets sent, motor counts.
+    pub motor_targets: Option<[i32; 6]>,
+    /// Magnetic-encoder counts of the last telemetry.
+    pub magnetic_counts: Option<[i32; 6]>,
+    pub ik_status: Option<String>,
+    pub out_of_reach: bool,
+    /// Work of the previous iteration, microseconds.
+    pub work_us: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LogRecord {
+    pub t_us: u64,
+    pub severity: String,
+    pub text: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StatsRecord {
+    pub t_us: u64,
+    pub rate_hz: f64,
+    pub jitter_p99_us: f64,
+    pub overruns: u64,
+    pub late_ticks: u64,
+    pub latency_p99_us: f64,
+    pub work_p99_us: f64,
+}
+
+impl Record {
+    fn t_us(&self) -> u64 {
+        match self {
+            Record::Tick(r) => r.t_us,
+            Record::Input(r) => r.t_us,
+            Record::Log(r) | Record::Fault(r) => r.t_us,
+            Record::Stats(r) => r.t_us,
+        }
+    }
+    fn channel(&self) -> usize {
+        match self {
+            Record::Tick(_) => 0,
+            Record::Input(_) => 1,
+            Record::Log(_) => 2,
+            Record::Fault(_) => 3,
+            Record::Stats(_) => 4,
+        }
+    }
+}
+
+/// (topic, schema name, JSON schema) of each channel, in [`Record::channel`] order.
+fn channels() -> [(&'static str, &'static str, serde_json::Value); 5] {
+    let joints = json!({
+        "type": ["object", "null"],
+        "properties": {
+            "q_p": {"type": "number", "description": "proximal translation, mm"},
+            "d_p": {"type": "number", "description": "proximal pull, mm"},
+            "phi_p": {"type": "number", "description": "proximal rotation, rad"},
+            "q_d": {"type": "number", "description": "distal translation, mm"},
+            "d_d": {"type": "number", "description": "distal pull, mm"},
+            "phi_d": {"type": "number", "description": "distal rotation, rad"}
+        }
+    });
+    let counts = json!({"type": ["array", "null"], "items": {"type": "integer"}, "minItems": 6, "maxItems": 6});
+    let log = json!({
+        "type": "object",
+        "properties": {
+            "t_us": {"type": "integer"},
+            "severity": {"type": "string", "enum": ["Info", "Warning", "Error"]},
+            "text": {"type": "string"}
+        },
+        "required": ["t_us", "severity", "text"]
+    });
+    [
+        (
+            "/control/tick",
+            "dissector.ControlTick",
+            json!({
+                "type": "object",
+                "properties": {
+                    "t_us": {"type": "integer", "description": "console clock, microseconds"},
+                    "mode": {"type": "string", "enum": ["segment", "tip"]},
+                    "segment": {"type": "string", "enum": ["proximal", "distal"]},
+                    "deadman": {"type": "boolean"},
+                    "enabled": {"type": "boolean"},
+                    "estop": {"type": "boolean"},
+                    "commanded": joints,
+                    "measured": joints,
+                    "motor_targets": counts,
+                    "magnetic_counts": counts,
+                    "ik_status": {"type": ["string", "null"]},
+                    "out_of_reach": {"type": "boolean"},
+                    "work_us": {"type": "number"}
+                },
+                "required": ["t_us", "mode", "segment", "deadman", "enabled", "estop"]
+            }),
+        ),
+        (
+            "/input",
+            "dissector.Input",
+            json!({
+                "type": "object",
+                "properties": {
+                    "t_us": {"type": "integer"},
+                    "source": {"type": "string"},
+                    "x": {"type": "number"}, "y": {"type": "number"},
+                    "advance": {"type": "number"}, "retract": {"type": "number"},
+                    "deadman": {"type": "boolean"}, "clutch": {"type": "boolean"},
+                    "segment": {"type": ["string", "null"], "enum": ["proximal", "distal", null]},
+                    "toggle_segment": {"type": "boolean"}, "estop": {"type": "boolean"}
+                },
+                "required": ["t_us", "source", "x", "y", "deadman"]
+            }),
+        ),
+        ("/log", "dissector.Log", log.clone()),
+        ("/device/fault", "dissector.Fault", log),
+        (
+            "/control/stats",
+            "dissector.LoopStats",
+            json!({
+                "type": "object",
+                "properties": {
+                    "t_us": {"type": "integer"},
+                    "rate_hz": {"type": "number"},
+                    "jitter_p99_us": {"type": "number"},
+                    "overruns": {"type": "integer"},
+                    "late_ticks": {"type": "integer"},
+                    "latency_p99_us": {"type": "number"},
+                    "work_p99_us": {"type": "number"}
+                },
+                "required": ["t_us", "rate_hz"]
+            }),
+        ),
+    ]
+}
+
+/// Where records go: cheap to clone, never blocks.
+#[derive(Debug, Clone)]
+pub struct RecordSink {
+    tx: SyncSender<Record>,
+    dropped: Arc<AtomicU64>,
+}
+
+impl RecordSink {
+    /// Hands a record to the recorder; drops it (and counts it) when the
+    /// recorder is behind or gone.
+    pub fn emit(&self, r: Record) {
+        match self.tx.try_send(r) {
+            Ok(()) => {}
+            Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => {
+                self.dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+
+    /// Records dropped so far.
+    #[must_use]
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+}
+
+/// The recorder thread and its file.
+pub struct Recorder {
+    sink: Option<RecordSink>,
+    thread: Option<std::thread::JoinHandle<Result<u64, String>>>,
+    path: PathBuf,
+}
+
+/// Why recording could not start or went wrong.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    #[error("cannot create the recording {path}: {source}")]
+    Create { path: String, source: std::io::Error },
+    #[error("the recording {path} cannot be written: {why}")]
+    Write { path: String, why: String },
+}
+
+/// The file name of a new recording: date, time (UTC) and unit serial.
+#[must_use]
+pub fn file_name(at: jiff::Timestamp, unit_serial: &str) -> String {
+    let serial: String = unit_serial
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' })
+        .collect();
+    format!("dissector-{}-{serial}.mcap", at.strftime("%Y%m%d-%H%M%S"))
+}
+
+/// How often the open chunk is closed and the file flushed.
+pub const FLUSH_EVERY: Duration = Duration::from_millis(500);
+
+fn write_all<W: Write + Seek>(w: &mut mcap::Writer<W>, ids: &[u16; 5], seq: &mut [u32; 5], r: &Record) -> Result<(), String> {
+    let data = serde_json::to_vec(r).map_err(|e| e.to_string())?;
+    let ch = r.channel();
+    seq[ch] += 1;
+    let t_ns = r.t_us() * 1000;
+    w.write_to_known_channel(
+        &mcap::records::MessageHeader {
+            channel_id: ids[ch],
+            sequence: seq[ch],
+            log_time: t_ns,
+            publish_time: t_ns,
+        },
+        &data,
+    )
+    .map_err(|e| e.to_string())
+}
+
+impl Recorder {
+    /// Starts recording to `path` (a new file). `metadata` goes into the
+    /// file's header metadata (unit serial, console version …).
+    ///
+    /// # Errors
+    /// The file cannot be created or its header written.
+    pub fn start(path: &Path, metadata: &[(&str, String)]) -> Result<Self, RecordError> {
+        let file = std::fs::File::create(path).map_err(|e| RecordError::Create {
+            path: path.display().to_string(),
+            source: e,
+        })?;
+        let name = path.display().to_string();
+        let werr = |e: mcap::McapError| RecordError::Write {
+            path: name.clone(),
+            why: e.to_string(),
+        };
+        let mut w = mcap::WriteOptions::new()
+            .compression(None)
+            .profile("")
+            .library(concat!("dissector-console ", env!("CARGO_PKG_VERSION")))
+            .chunk_size(Some(256 * 1024))
+            .create(BufWriter::new(file))
+            .map_err(werr)?;
+        let mut ids = [0u16; 5];
+        for (k, (topic, schema, json_schema)) in channels().into_iter().enumerate() {
+            let bytes = serde_json::to_vec(&json_schema).expect("a JSON value serialises");
+            let sid = w.add_schema(schema, "jsonschema", &bytes).map_err(werr)?;
+            ids[k] = w
+                .add_channel(sid, topic, "json", &std::collections::BTreeMap::new())
+                .map_err(werr)?;
+        }
+        let meta = mcap::records::Metadata {
+            name: "session".into(),
+            metadata: metadata.iter().map(|(k, v)| ((*k).to_owned(), v.clone())).collect(),
+        };
+        w.write_metadata(&meta).map_err(werr)?;
+        w.flush().map_err(werr)?;
+        let (tx, rx): (SyncSender<Record>, Receiver<Record>) = std::sync::mpsc::sync_channel(16_384);
+        let dropped = Arc::new(AtomicU64::new(0));
+        let thread = std::thread::Builder::new()
+            .name("recorder".into())
+            .spawn(move || {
+                let mut seq = [0u32; 5];
+                let mut written = 0u64;
+                let mut last_flush = Instant::now();
+                loop {
+                    match rx.recv_timeout(Duration::from_millis(50)) {
+                        Ok(r) => {
+                            write_all(&mut w, &ids, &mut seq, &r)?;
+                            written += 1;
+                            // drain what queued meanwhile
+                            while let Ok(r) = rx.try_recv() {
+                                write_all(&mut w, &ids, &mut seq, &r)?;
+                                written += 1;
+                            }
+                        }
+                        Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+                        Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+                    }
+                    if last_flush.elapsed() >= FLUSH_EVERY {
+                        w.flush().map_err(|e| e.to_string())?;
+                        last_flush = Instant::now();
+                    }
+                }
+                w.finish().map_err(|e| e.to_string())?;
+                Ok(written)
+            })
+            .map_err(|e| RecordError::Create {
+                path: path.display().to_string(),
+                source: e,
+            })?;
+        Ok(Self {
+            sink: Some(RecordSink { tx, dropped }),
+            thread: Some(thread),
+            path: path.to_owned(),
+        })
+    }
+
+    /// Where the control loop hands its records.
+    #[must_use]
+    pub fn sink(&self) -> RecordSink {
+        self.sink.clone().expect("a running recorder has a sink")
+    }
+
+    #[must_use]
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Ends the recording: the file gets its summary and footer. Returns the
+    /// number of messages written.
+    ///
+    /// # Errors
+    /// Writing failed (the file holds what was flushed before).
+    pub fn finish(mut self) -> Result<u64, RecordError> {
+        self.sink = None;
+        let r = self
+            .thread
+            .take()
+            .map_or(Ok(0), |t| t.join().unwrap_or_else(|_| Err("the recorder thread panicked".into())));
+        r.map_err(|why| RecordError::Write {
+            path: self.path.display().to_string(),
+            why,
+        })
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        self.sink = None;
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_carry_date_time_and_serial() {
+        let at: jiff::Timestamp = "2026-12-13T08:09:10Z".parse().unwrap();
+        assert_eq!(file_name(at, "DSX-0007"), "dissector-20261213-080910-DSX-0007.mcap");
+        assert_eq!(file_name(at, "a/b c"), "dissector-20261213-080910-a_b_c.mcap");
+    }
+
+    #[test]
+    fn a_full_channel_drops_and_counts_instead_of_blocking() {
+        let (tx, _rx) = std::sync::mpsc::sync_channel(2);
+        let sink = RecordSink {
+            tx,
+            dropped: Arc::default(),
+        };
+        for k in 0..5 {
+            sink.emit(Record::Log(LogRecord {
+                t_us: k,
+                severity: "Info".into(),
+                text: "x".into(),
+            }));
+        }
+        assert_eq!(sink.dropped(), 3);
+    }
+}

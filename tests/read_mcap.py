@@ -1,0 +1,37 @@
+"""Reads an MCAP file with the independent `mcap` Python package and prints,
+as JSON, its schemas, channels, message counts and whether each channel's
+log times never go back. A file cut short (a killed recorder) is read up to
+where it ends; the error that ended it is reported."""
+import json
+import sys
+
+from mcap.reader import NonSeekingReader
+
+out = {"schemas": {}, "channels": {}, "error": None, "metadata": {}}
+last = {}
+with open(sys.argv[1], "rb") as f:
+    reader = NonSeekingReader(f, validate_crcs=True)
+    try:
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            if schema is not None:
+                out["schemas"][schema.name] = schema.encoding
+            c = out["channels"].setdefault(
+                channel.topic,
+                {"schema": schema.name if schema else None, "encoding": channel.message_encoding,
+                 "count": 0, "monotonic": True, "first_ns": message.log_time, "last_ns": message.log_time},
+            )
+            c["count"] += 1
+            if message.log_time < c["last_ns"]:
+                c["monotonic"] = False
+            c["last_ns"] = message.log_time
+            if c["count"] == 1:
+                json.loads(message.data)  # the payload is JSON
+    except Exception as e:  # a truncated tail
+        out["error"] = f"{type(e).__name__}: {e}"
+with open(sys.argv[1], "rb") as f:
+    try:
+        for m in NonSeekingReader(f).iter_metadata():
+            out["metadata"][m.name] = dict(m.metadata)
+    except Exception:
+        pass
+print(json.dumps(out))

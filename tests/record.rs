@@ -1,0 +1,104 @@
+//! Session recording, read back by an independent MCAP reader (the `mcap`
+//! Python package; `make test` installs it): channels, schemas, message
+//! counts, monotonic times; and a recorder killed with SIGKILL leaves a file
+//! that reader opens, missing at most the last second.
+
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_dissector-console")
+}
+
+fn read(path: &Path) -> serde_json::Value {
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/read_mcap.py");
+    let out = Command::new("python3").arg(script).arg(path).output().expect("python3 runs");
+    assert!(
+        out.status.success(),
+        "the mcap reader failed (make test installs the mcap package): {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("dissector-record-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn a_headless_demo_recording_reads_back_with_every_channel() {
+    let dir = tmp("full");
+    let out = Command::new(bin())
+        .args(["demo", "--headless", "--seconds", "2", "--record"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let doc: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let path = std::path::PathBuf::from(doc["recording"]["path"].as_str().expect("the recording's path"));
+    let name = path.file_name().unwrap().to_string_lossy().to_string();
+    assert!(name.starts_with("dissector-20") && name.ends_with("-SIM-DEMO.mcap"), "{name}");
+    let r = read(&path);
+    assert!(r["error"].is_null(), "{r}");
+    let ch = &r["channels"];
+    for (topic, schema) in [
+        ("/control/tick", "dissector.ControlTick"),
+        ("/input", "dissector.Input"),
+        ("/log", "dissector.Log"),
+        ("/control/stats", "dissector.LoopStats"),
+    ] {
+        assert_eq!(ch[topic]["schema"], schema, "{r}");
+        assert_eq!(ch[topic]["encoding"], "json");
+        assert_eq!(ch[topic]["monotonic"], true, "{topic}");
+        assert!(ch[topic]["count"].as_u64().unwrap() > 0, "{topic}");
+    }
+    assert_eq!(r["schemas"]["dissector.ControlTick"], "jsonschema");
+    // a tick a millisecond for two seconds, give or take the start
+    let ticks = ch["/control/tick"]["count"].as_u64().unwrap();
+    assert!((1500..=2100).contains(&ticks), "{ticks} ticks");
+    assert_eq!(
+        doc["recording"]["messages"].as_u64().unwrap(),
+        count_all(ch),
+        "every message written is read"
+    );
+    assert_eq!(r["metadata"]["session"]["unit_serial"], "SIM-DEMO");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn count_all(ch: &serde_json::Value) -> u64 {
+    ch.as_object().unwrap().values().map(|c| c["count"].as_u64().unwrap()).sum()
+}
+
+#[test]
+fn a_recorder_killed_mid_session_leaves_a_readable_file_missing_at_most_a_second() {
+    let dir = tmp("killed");
+    let path = dir.join("killed.mcap");
+    let spawned = Instant::now();
+    let mut child = Command::new(bin())
+        .args(["demo", "--headless", "--seconds", "60", "--record"])
+        .arg(&path)
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(3));
+    // SIGKILL: no destructor, no footer
+    child.kill().unwrap();
+    let alive = spawned.elapsed();
+    child.wait().unwrap();
+    let r = read(&path);
+    let tick = &r["channels"]["/control/tick"];
+    let last_s = tick["last_ns"].as_f64().unwrap() * 1e-9;
+    // the console's clock starts a little after the process
+    assert!(
+        last_s >= alive.as_secs_f64() - 1.0 - 0.3,
+        "recorded up to {last_s:.2} s of a session killed after {:.2} s: {r}",
+        alive.as_secs_f64()
+    );
+    assert_eq!(tick["monotonic"], true);
+    assert!(tick["count"].as_u64().unwrap() > 1000);
+    let _ = std::fs::remove_dir_all(&dir);
+}

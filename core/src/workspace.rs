@@ -293,32 +293,93 @@ pub type OutlineSegment = [(f64, f64); 2];
 /// As [`workspace_volume`].
 pub fn workspace_outline(robot: &Robot, opts: &WorkspaceOptions) -> Result<Vec<OutlineSegment>, WorkspaceError> {
     let (r, _) = rasterize(robot, opts)?;
-    let hit = |i: isize, j: isize| i >= 0 && j >= 0 && (i as usize) < r.nr && (j as usize) < r.nz && r.hit[i as usize * r.nz + j as usize];
+    let filled = fill_holes(&r);
+    Ok(marching_squares(&filled, r.nr, r.nz, r.cell, r.z0))
+}
+
+/// The raster with its interior holes (empty cells that the outside cannot
+/// reach, gaps between sampled triangles) filled: the surface drawn is the
+/// outer one. Flood fill from the far-r and the two z borders; the axis
+/// (r = 0) is not outside.
+fn fill_holes(r: &Raster) -> Vec<bool> {
+    let (nr, nz) = (r.nr, r.nz);
+    let mut outside = vec![false; nr * nz];
+    let mut stack: Vec<(usize, usize)> = Vec::new();
+    let seed = |i: usize, j: usize, outside: &mut Vec<bool>, stack: &mut Vec<(usize, usize)>| {
+        let k = i * nz + j;
+        if !r.hit[k] && !outside[k] {
+            outside[k] = true;
+            stack.push((i, j));
+        }
+    };
+    for j in 0..nz {
+        seed(nr - 1, j, &mut outside, &mut stack);
+    }
+    for i in 0..nr {
+        seed(i, 0, &mut outside, &mut stack);
+        seed(i, nz - 1, &mut outside, &mut stack);
+    }
+    while let Some((i, j)) = stack.pop() {
+        if i > 0 {
+            seed(i - 1, j, &mut outside, &mut stack);
+        }
+        if i + 1 < nr {
+            seed(i + 1, j, &mut outside, &mut stack);
+        }
+        if j > 0 {
+            seed(i, j - 1, &mut outside, &mut stack);
+        }
+        if j + 1 < nz {
+            seed(i, j + 1, &mut outside, &mut stack);
+        }
+    }
+    outside.iter().map(|o| !o).collect()
+}
+
+/// Marching squares on the cell centres: the boundary as segments between
+/// edge midpoints (diagonal where the raster steps), not the cells' staircase.
+/// Across the axis the raster is mirrored, so that r = 0 is never a boundary.
+fn marching_squares(filled: &[bool], nr: usize, nz: usize, cell: f64, z0: f64) -> Vec<OutlineSegment> {
+    let at = |i: isize, j: isize| -> bool {
+        let i = if i < 0 { -i - 1 } else { i };
+        i >= 0 && j >= 0 && (i as usize) < nr && (j as usize) < nz && filled[i as usize * nz + j as usize]
+    };
+    // centre of cell (i, j)
+    let c = |i: f64, j: f64| ((i + 0.5) * cell, z0 + (j + 0.5) * cell);
     let mut out = Vec::new();
-    let (c, z0) = (r.cell, r.z0);
-    for i in 0..r.nr as isize {
-        for j in 0..r.nz as isize {
-            if !hit(i, j) {
+    for i in -1..nr as isize {
+        for j in -1..nz as isize {
+            let (a, b, d, e) = (at(i, j), at(i + 1, j), at(i + 1, j + 1), at(i, j + 1));
+            let case = u8::from(a) | u8::from(b) << 1 | u8::from(d) << 2 | u8::from(e) << 3;
+            if case == 0 || case == 15 {
                 continue;
             }
-            let (r0, r1) = (i as f64 * c, (i + 1) as f64 * c);
-            let (za, zb) = (z0 + j as f64 * c, z0 + (j + 1) as f64 * c);
-            // r = 0 is the axis, not a boundary
-            if i > 0 && !hit(i - 1, j) {
-                out.push([(r0, za), (r0, zb)]);
-            }
-            if !hit(i + 1, j) {
-                out.push([(r1, za), (r1, zb)]);
-            }
-            if !hit(i, j - 1) {
-                out.push([(r0, za), (r1, za)]);
-            }
-            if !hit(i, j + 1) {
-                out.push([(r0, zb), (r1, zb)]);
+            let (fi, fj) = (i as f64, j as f64);
+            // edge midpoints: bottom (a-b), right (b-d), top (e-d), left (a-e)
+            let bottom = c(fi + 0.5, fj);
+            let right = c(fi + 1.0, fj + 0.5);
+            let top = c(fi + 0.5, fj + 1.0);
+            let left = c(fi, fj + 0.5);
+            let segs: &[(_, _)] = match case {
+                1 | 14 => &[(left, bottom)],
+                2 | 13 => &[(bottom, right)],
+                3 | 12 => &[(left, right)],
+                4 | 11 => &[(right, top)],
+                6 | 9 => &[(bottom, top)],
+                7 | 8 => &[(left, top)],
+                5 => &[(left, top), (bottom, right)],
+                10 => &[(left, bottom), (right, top)],
+                _ => &[],
+            };
+            for &(p, q) in segs {
+                // nothing on the mirrored side of the axis
+                if p.0 >= 0.0 && q.0 >= 0.0 {
+                    out.push([p, q]);
+                }
             }
         }
     }
-    Ok(out)
+    out
 }
 
 /// The volume at `opts` and at twice the samples per axis and half the cell.
@@ -386,10 +447,46 @@ mod tests {
         // the farthest point along the axis: q_p max + q_d max + L_p + L_d = 70 mm
         let top = o.iter().flat_map(|s| [s[0].1, s[1].1]).fold(f64::MIN, f64::max);
         assert!((top - 70.0).abs() <= 0.5, "{top}");
-        // every segment lies on a cell edge
+        // a closed curve: every end point is shared by exactly two segments,
+        // except where the curve meets the axis
+        let key = |p: (f64, f64)| ((p.0 * 1e6).round() as i64, (p.1 * 1e6).round() as i64);
+        let mut ends = std::collections::HashMap::new();
         for s in &o {
-            assert!(s[0].0 == s[1].0 || s[0].1 == s[1].1);
+            for p in s {
+                *ends.entry(key(*p)).or_insert(0) += 1;
+            }
         }
+        let open: Vec<_> = ends.iter().filter(|(k, n)| **n != 2 && k.0 > (0.25e6 as i64 + 1)).collect();
+        assert!(open.is_empty(), "{} open ends, e.g. {:?}", open.len(), open.first());
+        // no staircase: some segments are diagonal
+        assert!(o.iter().any(|s| s[0].0 != s[1].0 && s[0].1 != s[1].1));
+    }
+
+    #[test]
+    fn holes_inside_the_raster_are_filled_for_drawing() {
+        // a ring of cells with an empty centre and an empty notch to the outside
+        let (nr, nz) = (7, 7);
+        let mut hit = vec![false; nr * nz];
+        for i in 1..6 {
+            for j in 1..6 {
+                hit[i * nz + j] = true;
+            }
+        }
+        hit[3 * nz + 3] = false; // a hole
+        hit[5 * nz + 3] = false; // a notch open to r = max
+        hit[6 * nz + 3] = false;
+        let r = Raster {
+            cell: 1.0,
+            nr,
+            nz,
+            z0: 0.0,
+            hit,
+            q_lo: 0.0,
+            q_hi: 0.0,
+        };
+        let f = fill_holes(&r);
+        assert!(f[3 * nz + 3], "the hole is filled");
+        assert!(!f[5 * nz + 3], "the notch stays open");
     }
 
     #[test]

@@ -11,7 +11,9 @@
 //! - [`ik`]: inverse kinematics, bounded time, warm-started;
 //! - [`workspace`]: the task-space volume;
 //! - [`paths`]: the spiral and circle paths and the path-following report;
-//! - [`phantom`]: the vessel phantom of demo mode, clearances, ray casts.
+//! - [`phantom`]: the vessel phantom of demo mode, clearances, ray casts;
+//! - [`validation`]: tracker data against the model: time alignment, rigid
+//!   registration, tip error.
 
 pub mod arc;
 pub mod config;
@@ -20,6 +22,7 @@ pub mod kinematics;
 pub mod paths;
 pub mod phantom;
 pub mod transmission;
+pub mod validation;
 pub mod workspace;
 
 pub use config::{ConfigError, Range, Robot};

@@ -1,0 +1,249 @@
+//! Model validation against an external tracker (the paper's experiment: an
+//! electromagnetic tracker measuring the tip against the model's FK).
+//!
+//! Pure maths: time alignment of two sampled trajectories, rigid
+//! registration of the tracker frame to the base frame (least squares,
+//! Kabsch with the SVD), and the tip-error report. Reading files is the
+//! app's job.
+
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+
+/// One timed position, seconds and millimetres.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TimedPoint {
+    pub t_s: f64,
+    pub p: Point3<f64>,
+}
+
+/// Why a validation cannot be made.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ValidationError {
+    #[error("too few paired samples ({0}); at least 10 that overlap in time are needed")]
+    TooFew(usize),
+    #[error("the paired points do not span three dimensions (the motion is too small or on a line)")]
+    Degenerate,
+}
+
+/// The rigid transform `base_from_tracker` that best maps `tracker` points
+/// onto `model` points (least squares), with the residual RMS.
+///
+/// # Errors
+/// Fewer than 3 pairs, or points on a line.
+pub fn register(model: &[Point3<f64>], tracker: &[Point3<f64>]) -> Result<(Isometry3<f64>, f64), ValidationError> {
+    let n = model.len().min(tracker.len());
+    if n < 3 {
+        return Err(ValidationError::TooFew(n));
+    }
+    let mean = |v: &[Point3<f64>]| v.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n as f64;
+    let (cm, ct) = (mean(&model[..n]), mean(&tracker[..n]));
+    let mut h = Matrix3::zeros();
+    for (m, t) in model.iter().zip(tracker).take(n) {
+        h += (t.coords - ct) * (m.coords - cm).transpose();
+    }
+    let svd = h.svd(true, true);
+    let (u, vt) = (svd.u.ok_or(ValidationError::Degenerate)?, svd.v_t.ok_or(ValidationError::Degenerate)?);
+    let sv = svd.singular_values;
+    if sv[1] < 1e-9 * sv[0].max(1e-300) {
+        return Err(ValidationError::Degenerate);
+    }
+    let mut d = Matrix3::identity();
+    if (vt.transpose() * u.transpose()).determinant() < 0.0 {
+        d[(2, 2)] = -1.0;
+    }
+    let r = vt.transpose() * d * u.transpose();
+    let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+    let tr = cm - rot * ct;
+    let iso = Isometry3::from_parts(Translation3::from(tr), rot);
+    let rms = (model
+        .iter()
+        .zip(tracker)
+        .take(n)
+        .map(|(m, t)| (m - iso * t).norm_squared())
+        .sum::<f64>()
+        / n as f64)
+        .sqrt();
+    Ok((iso, rms))
+}
+
+/// `track` at time `t_s` by linear interpolation (sorted by time), or
+/// `None` outside it.
+#[must_use]
+pub fn sample(track: &[TimedPoint], t_s: f64) -> Option<Point3<f64>> {
+    let k = track.partition_point(|p| p.t_s < t_s);
+    if k == 0 {
+        return (track.first()?.t_s == t_s).then(|| track[0].p);
+    }
+    let b = track.get(k)?;
+    let a = &track[k - 1];
+    let f = if b.t_s > a.t_s { (t_s - a.t_s) / (b.t_s - a.t_s) } else { 0.0 };
+    Some(a.p + (b.p - a.p) * f)
+}
+
+/// Pairs each tracker sample with the model at the same moment (tracker
+/// time = model time + `offset_s`). The model (every control tick) is the
+/// dense one and is interpolated; the tracker's measurements are used as
+/// they are, so that their noise is not averaged away.
+fn pairs(model: &[TimedPoint], tracker: &[TimedPoint], offset_s: f64) -> (Vec<Point3<f64>>, Vec<Point3<f64>>) {
+    let mut a = Vec::new();
+    let mut b = Vec::new();
+    for t in tracker {
+        if let Some(m) = sample(model, t.t_s - offset_s) {
+            a.push(m);
+            b.push(t.p);
+        }
+    }
+    (a, b)
+}
+
+/// The report of one validation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Validation {
+    /// Tracker time = model time + this, seconds.
+    pub offset_s: f64,
+    pub base_from_tracker: Isometry3<f64>,
+    pub pairs: usize,
+    pub rmse_mm: f64,
+    pub max_mm: f64,
+    /// Per sample: (model time s, model tip, tracker tip in base, error mm).
+    pub samples: Vec<(f64, Point3<f64>, Point3<f64>, f64)>,
+}
+
+/// Aligns the tracker in time with the model (the offset within
+/// `max_offset_s` whose registration leaves the smallest residual: a coarse
+/// scan, then a golden-section refinement), registers it, and reports the
+/// tip error.
+///
+/// # Errors
+/// Too few overlapping samples, or a degenerate motion.
+pub fn validate(model: &[TimedPoint], tracker: &[TimedPoint], max_offset_s: f64) -> Result<Validation, ValidationError> {
+    let cost = |off: f64| -> f64 {
+        let (a, b) = pairs(model, tracker, off);
+        if a.len() < 10 {
+            return f64::INFINITY;
+        }
+        register(&a, &b).map_or(f64::INFINITY, |(_, rms)| rms)
+    };
+    let steps = 200;
+    let mut best = (f64::INFINITY, 0.0);
+    for k in 0..=steps {
+        let off = -max_offset_s + 2.0 * max_offset_s * f64::from(k) / f64::from(steps);
+        let c = cost(off);
+        if c < best.0 {
+            best = (c, off);
+        }
+    }
+    let h = 2.0 * max_offset_s / f64::from(steps);
+    let (mut lo, mut hi) = (best.1 - h, best.1 + h);
+    let g = (5f64.sqrt() - 1.0) / 2.0;
+    for _ in 0..40 {
+        let (x1, x2) = (hi - g * (hi - lo), lo + g * (hi - lo));
+        if cost(x1) < cost(x2) {
+            hi = x2;
+        } else {
+            lo = x1;
+        }
+    }
+    let offset_s = 0.5 * (lo + hi);
+    let (a, b) = pairs(model, tracker, offset_s);
+    if a.len() < 10 {
+        return Err(ValidationError::TooFew(a.len()));
+    }
+    let (iso, _) = register(&a, &b)?;
+    let samples: Vec<_> = tracker
+        .iter()
+        .filter_map(|t| {
+            let tm = t.t_s - offset_s;
+            sample(model, tm).map(|m| {
+                let tb = iso * t.p;
+                (tm, m, tb, (m - tb).norm())
+            })
+        })
+        .collect();
+    let n = samples.len();
+    let rmse_mm = (samples.iter().map(|s| s.3 * s.3).sum::<f64>() / n as f64).sqrt();
+    let max_mm = samples.iter().map(|s| s.3).fold(0.0, f64::max);
+    Ok(Validation {
+        offset_s,
+        base_from_tracker: iso,
+        pairs: n,
+        rmse_mm,
+        max_mm,
+        samples,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gauss(state: &mut u64) -> f64 {
+        let mut u = || {
+            *state = state.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+            ((*state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        let (u1, u2) = (u(), u());
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+
+    /// A tip moving on a wobbly spiral, 100 Hz for 20 s.
+    fn model() -> Vec<TimedPoint> {
+        (0..2000)
+            .map(|k| {
+                let t = f64::from(k) * 0.01;
+                TimedPoint {
+                    t_s: t,
+                    p: Point3::new(8.0 * (0.7 * t).cos(), 8.0 * (0.7 * t).sin(), 45.0 + 3.0 * (0.23 * t).sin()),
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn registration_recovers_a_known_frame_exactly() {
+        let m: Vec<_> = model().iter().map(|p| p.p).collect();
+        let truth = Isometry3::new(Vector3::new(120.0, -40.0, 15.0), Vector3::new(0.3, -1.1, 0.7));
+        let t: Vec<_> = m.iter().map(|p| truth.inverse() * p).collect();
+        let (iso, rms) = register(&m, &t).unwrap();
+        assert!(rms < 1e-9, "{rms}");
+        assert!((iso.translation.vector - truth.translation.vector).norm() < 1e-9);
+        assert!(iso.rotation.angle_to(&truth.rotation) < 1e-12);
+        let line: Vec<_> = (0..20).map(|k| Point3::new(f64::from(k), 0.0, 0.0)).collect();
+        assert_eq!(register(&line, &line).unwrap_err(), ValidationError::Degenerate);
+    }
+
+    #[test]
+    fn validation_recovers_the_offset_and_reports_the_injected_noise() {
+        let m = model();
+        let truth = Isometry3::new(Vector3::new(-60.0, 210.0, 35.0), Vector3::new(-0.4, 0.2, 2.0));
+        let offset = 1.37;
+        let sigma = 0.25; // mm per axis
+        let mut rng = 7u64;
+        // the tracker at 40 Hz, starting later, in its own frame and clock
+        let tracker: Vec<TimedPoint> = (0..700)
+            .filter_map(|k| {
+                let tm = 0.5 + f64::from(k) * 0.025;
+                let p = sample(&m, tm)?;
+                let noisy = p + Vector3::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng)) * sigma;
+                Some(TimedPoint {
+                    t_s: tm + offset,
+                    p: truth.inverse() * noisy,
+                })
+            })
+            .collect();
+        let v = validate(&m, &tracker, 3.0).unwrap();
+        // 30 ms at this tip speed (5.6 mm/s) is 0.17 mm, under the noise
+        assert!((v.offset_s - offset).abs() < 0.03, "offset {}", v.offset_s);
+        // the frame: where it puts the tracked points (the translation alone
+        // is far from them, where a small turn moves it much)
+        let centre = tracker.iter().fold(Vector3::zeros(), |a, p| a + p.p.coords) / tracker.len() as f64;
+        let c = Point3::from(centre);
+        let moved = (v.base_from_tracker * c - truth * c).norm();
+        let turn = v.base_from_tracker.rotation.angle_to(&truth.rotation);
+        // the path spans 16 x 16 x 6 mm: with 0.25 mm noise, about a degree of turn
+        assert!(moved < 0.05 && turn < 0.02, "frame off by {moved} mm, {turn} rad");
+        // the 3D error of isotropic noise: sigma * sqrt(3), within 10 %
+        let expected = sigma * 3f64.sqrt();
+        assert!((v.rmse_mm - expected).abs() < 0.1 * expected, "rmse {} vs {expected}", v.rmse_mm);
+        assert!(v.max_mm > v.rmse_mm);
+    }
+}

@@ -13,5 +13,6 @@ pub mod kin;
 pub mod record;
 pub mod scene;
 pub mod sim_cmd;
+pub mod validate_cmd;
 pub mod video;
 pub mod video_view;

@@ -43,6 +43,8 @@ enum Command {
     Sim(sim_cmd::SimArgs),
     /// A wireless joystick emulated from the terminal or a script (JSON lines on stdin).
     JoystickSim(joystick_cmd::JoystickArgs),
+    /// The model's tip against tracker data: time alignment, registration, error report (JSON).
+    Validate(dissector_console::validate_cmd::ValidateArgs),
 }
 
 fn main() -> ExitCode {
@@ -52,6 +54,7 @@ fn main() -> ExitCode {
         Some(Command::Demo(args)) => demo::run(args),
         Some(Command::Sim(args)) => sim_cmd::run(args),
         Some(Command::JoystickSim(args)) => joystick_cmd::run(args),
+        Some(Command::Validate(args)) => dissector_console::validate_cmd::run(args),
         // Without a device configuration (or with --demo) the console runs
         // on the simulated unit.
         None => {

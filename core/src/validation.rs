@@ -41,7 +41,10 @@ pub fn register(model: &[Point3<f64>], tracker: &[Point3<f64>]) -> Result<(Isome
         h += (t.coords - ct) * (m.coords - cm).transpose();
     }
     let svd = h.svd(true, true);
-    let (u, vt) = (svd.u.ok_or(ValidationError::Degenerate)?, svd.v_t.ok_or(ValidationError::Degenerate)?);
+    let (u, vt) = (
+        svd.u.ok_or(ValidationError::Degenerate)?,
+        svd.v_t.ok_or(ValidationError::Degenerate)?,
+    );
     let sv = svd.singular_values;
     if sv[1] < 1e-9 * sv[0].max(1e-300) {
         return Err(ValidationError::Degenerate);
@@ -95,6 +98,19 @@ fn pairs(model: &[TimedPoint], tracker: &[TimedPoint], offset_s: f64) -> (Vec<Po
     (a, b)
 }
 
+/// A standard normal draw from a seeded generator (PCG-style LCG and
+/// Box-Muller): noise for synthetic tracker data, reproducible by seed.
+pub fn standard_normal(state: &mut u64) -> f64 {
+    let mut u = || {
+        *state = state
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        ((*state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    };
+    let (u1, u2) = (u(), u());
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
 /// The report of one validation.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Validation {
@@ -116,24 +132,36 @@ pub struct Validation {
 /// # Errors
 /// Too few overlapping samples, or a degenerate motion.
 pub fn validate(model: &[TimedPoint], tracker: &[TimedPoint], max_offset_s: f64) -> Result<Validation, ValidationError> {
-    let cost = |off: f64| -> f64 {
+    // (residual, pairs) at one offset
+    let fit = |off: f64| -> (f64, usize) {
         let (a, b) = pairs(model, tracker, off);
         if a.len() < 10 {
-            return f64::INFINITY;
+            return (f64::INFINITY, a.len());
         }
-        register(&a, &b).map_or(f64::INFINITY, |(_, rms)| rms)
+        (register(&a, &b).map_or(f64::INFINITY, |(_, rms)| rms), a.len())
     };
     let steps = 200;
-    let mut best = (f64::INFINITY, 0.0);
-    for k in 0..=steps {
-        let off = -max_offset_s + 2.0 * max_offset_s * f64::from(k) / f64::from(steps);
-        let c = cost(off);
-        if c < best.0 {
-            best = (c, off);
-        }
-    }
+    let scan: Vec<(f64, f64, usize)> = (0..=steps)
+        .map(|k| {
+            let off = -max_offset_s + 2.0 * max_offset_s * f64::from(k) / f64::from(steps);
+            let (c, n) = fit(off);
+            (off, c, n)
+        })
+        .collect();
+    // an offset that pairs few samples fits them too well: only offsets that
+    // keep at least half of the best overlap compete
+    let most = scan.iter().map(|s| s.2).max().unwrap_or(0);
+    let cost = |off: f64| -> f64 {
+        let (c, n) = fit(off);
+        if 2 * n < most { f64::INFINITY } else { c }
+    };
+    let best = scan
+        .iter()
+        .filter(|s| 2 * s.2 >= most)
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map_or(0.0, |s| s.0);
     let h = 2.0 * max_offset_s / f64::from(steps);
-    let (mut lo, mut hi) = (best.1 - h, best.1 + h);
+    let (mut lo, mut hi) = (best - h, best + h);
     let g = (5f64.sqrt() - 1.0) / 2.0;
     for _ in 0..40 {
         let (x1, x2) = (hi - g * (hi - lo), lo + g * (hi - lo));
@@ -176,15 +204,6 @@ pub fn validate(model: &[TimedPoint], tracker: &[TimedPoint], max_offset_s: f64)
 mod tests {
     use super::*;
 
-    fn gauss(state: &mut u64) -> f64 {
-        let mut u = || {
-            *state = state.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
-            ((*state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-        };
-        let (u1, u2) = (u(), u());
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
-
     /// A tip moving on a wobbly spiral, 100 Hz for 20 s.
     fn model() -> Vec<TimedPoint> {
         (0..2000)
@@ -223,7 +242,7 @@ mod tests {
             .filter_map(|k| {
                 let tm = 0.5 + f64::from(k) * 0.025;
                 let p = sample(&m, tm)?;
-                let noisy = p + Vector3::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng)) * sigma;
+                let noisy = p + Vector3::new(standard_normal(&mut rng), standard_normal(&mut rng), standard_normal(&mut rng)) * sigma;
                 Some(TimedPoint {
                     t_s: tm + offset,
                     p: truth.inverse() * noisy,

@@ -1,0 +1,195 @@
+//! `dissector-console validate --recording FILE --tracker CSV`: the model's
+//! tip (FK of the recorded measured joints) against an external tracker's
+//! (NDI Aurora style CSV export), aligned in time, registered, reported as
+//! JSON; optionally every paired sample as CSV.
+
+use clap::Args;
+use dissector_core::Robot;
+use dissector_core::validation::{TimedPoint, validate};
+use nalgebra::Point3;
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Debug, Args)]
+pub struct ValidateArgs {
+    /// A session recording (MCAP) from the console.
+    #[arg(long, value_name = "FILE")]
+    recording: PathBuf,
+    /// Tracker samples: CSV with a header naming timestamp (s), x, y, z (mm)
+    /// and optionally quality columns (NDI Aurora export style).
+    #[arg(long, value_name = "CSV")]
+    tracker: PathBuf,
+    /// Largest clock offset between tracker and console searched, seconds.
+    #[arg(long, default_value_t = 5.0)]
+    max_offset_s: f64,
+    /// Also write every paired sample (time, model tip, tracker tip, error).
+    #[arg(long, value_name = "CSV")]
+    csv_out: Option<PathBuf>,
+}
+
+/// The model's tip track from a recording: FK of the measured joints (the
+/// commanded ones where nothing was measured) at every recorded tick. A
+/// recording cut short is read up to where it ends.
+///
+/// # Errors
+/// The file cannot be read or holds no tick.
+pub fn model_track(path: &Path, robot: &Robot) -> Result<Vec<TimedPoint>, String> {
+    let bytes = std::fs::read(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let stream = mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
+        .map_err(|e| format!("{}: not an MCAP recording: {e}", path.display()))?;
+    let mut out = Vec::new();
+    for m in stream {
+        // a recording killed mid-chunk ends in an error: keep what came before
+        let Ok(m) = m else { break };
+        if m.channel.topic != "/control/tick" {
+            continue;
+        }
+        let v: serde_json::Value = serde_json::from_slice(&m.data).map_err(|e| format!("{}: a tick is not JSON: {e}", path.display()))?;
+        let j = if v["measured"].is_object() {
+            &v["measured"]
+        } else {
+            &v["commanded"]
+        };
+        if let Ok(j) = serde_json::from_value::<dissector_core::Joints>(j.clone()) {
+            out.push(TimedPoint {
+                t_s: m.log_time as f64 * 1e-9,
+                p: robot.forward(&j).tip_in_base(),
+            });
+        }
+    }
+    if out.is_empty() {
+        return Err(format!("{}: no control ticks with joints", path.display()));
+    }
+    Ok(out)
+}
+
+/// Tracker samples from CSV text: a header naming the columns (timestamp or
+/// time, x or tx, y or ty, z or tz, optional quality; case-insensitive),
+/// then one sample a line. Lines with a missing or non-numeric value (a
+/// "Missing" sensor) are skipped and counted.
+///
+/// # Errors
+/// No header with those columns, or no usable line.
+pub fn parse_tracker(name: &str, text: &str) -> Result<(Vec<TimedPoint>, usize), String> {
+    let mut lines = text.lines().filter(|l| !l.trim().is_empty());
+    let header: Vec<String> = lines
+        .next()
+        .ok_or_else(|| format!("{name}: empty"))?
+        .split(',')
+        .map(|c| c.trim().trim_matches('"').to_ascii_lowercase())
+        .collect();
+    let col = |names: &[&str]| header.iter().position(|h| names.contains(&h.as_str()));
+    let (Some(ti), Some(xi), Some(yi), Some(zi)) = (
+        col(&["timestamp", "time", "t", "t_s"]),
+        col(&["x", "tx", "x_mm"]),
+        col(&["y", "ty", "y_mm"]),
+        col(&["z", "tz", "z_mm"]),
+    ) else {
+        return Err(format!(
+            "{name}: the header must name timestamp, x, y and z columns; it has {header:?}"
+        ));
+    };
+    let mut out = Vec::new();
+    let mut skipped = 0;
+    for line in lines {
+        let f: Vec<&str> = line.split(',').map(str::trim).collect();
+        let num = |i: usize| {
+            f.get(i)
+                .and_then(|s| s.trim_matches('"').parse::<f64>().ok())
+                .filter(|v| v.is_finite())
+        };
+        match (num(ti), num(xi), num(yi), num(zi)) {
+            (Some(t), Some(x), Some(y), Some(z)) => out.push(TimedPoint {
+                t_s: t,
+                p: Point3::new(x, y, z),
+            }),
+            _ => skipped += 1,
+        }
+    }
+    out.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+    if out.is_empty() {
+        return Err(format!("{name}: no usable sample"));
+    }
+    Ok((out, skipped))
+}
+
+pub fn run(args: ValidateArgs) -> ExitCode {
+    let robot = Robot::default();
+    let model = match model_track(&args.recording, &robot) {
+        Ok(m) => m,
+        Err(e) => {
+            eprintln!("dissector-console validate: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let name = args.tracker.display().to_string();
+    let parsed = std::fs::read_to_string(&args.tracker)
+        .map_err(|e| format!("cannot read {name}: {e}"))
+        .and_then(|t| parse_tracker(&name, &t));
+    let (tracker, skipped) = match parsed {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("dissector-console validate: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let v = match validate(&model, &tracker, args.max_offset_s.abs()) {
+        Ok(v) => v,
+        Err(e) => {
+            eprintln!("dissector-console validate: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    if let Some(out) = &args.csv_out {
+        let mut text = String::from("t_s,model_x_mm,model_y_mm,model_z_mm,tracker_x_mm,tracker_y_mm,tracker_z_mm,error_mm\n");
+        for (t, m, k, e) in &v.samples {
+            text.push_str(&format!(
+                "{t:.6},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{e:.4}\n",
+                m.x, m.y, m.z, k.x, k.y, k.z
+            ));
+        }
+        if let Err(e) = std::fs::write(out, text) {
+            eprintln!("dissector-console validate: cannot write {}: {e}", out.display());
+            return ExitCode::from(2);
+        }
+    }
+    let t = v.base_from_tracker.translation.vector;
+    let (roll, pitch, yaw) = v.base_from_tracker.rotation.euler_angles();
+    println!(
+        "{}",
+        json!({
+            "model_samples": model.len(),
+            "tracker_samples": tracker.len(),
+            "tracker_lines_skipped": skipped,
+            "pairs": v.pairs,
+            "offset_s": v.offset_s,
+            "base_from_tracker": {
+                "translation_mm": [t.x, t.y, t.z],
+                "rotation_rpy_deg": [roll.to_degrees(), pitch.to_degrees(), yaw.to_degrees()],
+            },
+            "rmse_mm": v.rmse_mm,
+            "max_mm": v.max_mm,
+        })
+    );
+    ExitCode::SUCCESS
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ndi_style_csv_with_missing_rows() {
+        let text = "Timestamp,Tx,Ty,Tz,Quality\n0.00,1,2,3,0.1\n0.02,Missing,,,\n0.01,4,5,6,0.2\n";
+        let (v, skipped) = parse_tracker("t.csv", text).unwrap();
+        assert_eq!(skipped, 1);
+        assert_eq!(v.len(), 2);
+        assert_eq!(v[1].p, Point3::new(4.0, 5.0, 6.0), "sorted by time");
+        assert!(
+            parse_tracker("t.csv", "a,b,c\n1,2,3\n")
+                .unwrap_err()
+                .contains("timestamp, x, y and z")
+        );
+    }
+}

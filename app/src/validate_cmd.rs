@@ -36,6 +36,9 @@ pub struct ValidateArgs {
 /// The file cannot be read or holds no tick.
 pub fn model_track(path: &Path, robot: &Robot) -> Result<Vec<TimedPoint>, String> {
     let bytes = std::fs::read(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    if !bytes.starts_with(mcap::MAGIC) {
+        return Err(format!("{}: not an MCAP recording", path.display()));
+    }
     let stream = mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
         .map_err(|e| format!("{}: not an MCAP recording: {e}", path.display()))?;
     let mut out = Vec::new();

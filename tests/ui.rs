@@ -187,3 +187,46 @@ fn a_stalled_camera_is_reported_while_the_console_stays_responsive() {
     h.run_steps(3);
     assert!(shows(&h, "TIP"));
 }
+
+#[test]
+fn a_recorded_session_replays_with_play_and_pause_and_drives_nothing() {
+    use dissector_console::replay::{Recording, ReplayControl};
+    let dir = std::env::temp_dir().join(format!("dissector-replay-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("s.mcap");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dissector-console"))
+        .args(["demo", "--headless", "--seconds", "2", "--record"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let rec = Recording::load(&path).unwrap();
+    let (a, b) = rec.span_us();
+    assert!(b - a > 1_500_000, "{a} {b}");
+    let at_start = rec.snapshot_at(a);
+    let mut h = Harness::builder()
+        .with_size(egui::vec2(1280.0, 800.0))
+        .build_eframe(move |_cc| ConsoleApp::new(Box::new(ReplayControl::new(rec)), Robot::default(), None));
+    h.run_steps(3);
+    assert!(shows(&h, "REPLAY"), "the status strip says it is a replay");
+    assert_eq!(h.state().snapshot().unwrap().t_us, a, "paused at the start");
+    assert_eq!(h.state().snapshot().unwrap().device.commanded, at_start.device.commanded);
+    h.get_by_label("Play").click();
+    h.run_steps(2);
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    h.run_steps(2);
+    let t = h.state().snapshot().unwrap().t_us;
+    assert!(t >= a + 250_000, "playing moves on: {} us", t - a);
+    h.get_by_label("Pause").click();
+    h.run_steps(2);
+    let paused = h.state().snapshot().unwrap().t_us;
+    std::thread::sleep(std::time::Duration::from_millis(100));
+    h.run_steps(2);
+    assert_eq!(h.state().snapshot().unwrap().t_us, paused, "paused stays");
+    // the buttons that would move a robot reach nothing
+    h.get_by_label("E-STOP  (Esc)").click();
+    h.run_steps(2);
+    assert!(!shows(&h, "PRESSED"), "a replay has no unit to stop");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -176,6 +176,8 @@ pub struct Snapshot {
     /// the vessel wall, and the tip's distance to the clot's surface.
     pub clearance: Option<dissector_core::phantom::Clearance>,
     pub clot_distance_mm: Option<f64>,
+    /// A recorded session replayed: nothing reaches a unit.
+    pub replay: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -783,6 +785,7 @@ impl Controller {
             stick: input.map_or([0.0; 2], |i| [i.x, i.y]),
             clearance: self.clearance,
             clot_distance_mm: self.clot_distance_mm,
+            replay: false,
         }
     }
 
@@ -954,6 +957,10 @@ pub trait ControlPort {
     fn send(&self, intent: Intent) -> bool;
     fn latest(&self) -> Option<Arc<Snapshot>>;
     fn now_us(&self) -> u64;
+    /// Play, pause and scrub when this is a replay of a recording.
+    fn replay(&self) -> Option<&dyn crate::replay::Replay> {
+        None
+    }
 }
 
 impl ControlPort for ControlHandle {

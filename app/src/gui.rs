@@ -222,7 +222,12 @@ const GREY: Color32 = Color32::from_rgb(150, 150, 150);
 
 fn status_strip(ui: &mut egui::Ui, s: &Snapshot) {
     ui.horizontal_wrapped(|ui| {
+        if s.replay {
+            chip(ui, "SESSION", "REPLAY", AMBER);
+        }
         let (link, lc) = match &s.device.link {
+            // a replay has no link: the recording does not say it
+            _ if s.replay => ("-", GREY),
             LinkState::Connected => ("CONNECTED", GREEN),
             LinkState::Connecting => ("CONNECTING", AMBER),
             LinkState::Lost => ("LOST", RED),
@@ -520,6 +525,28 @@ impl ConsoleApp {
 
 impl ConsoleApp {
     fn controls(&mut self, ui: &mut egui::Ui, s: &Snapshot) {
+        if let Some(r) = self.control.replay() {
+            ui.heading("Replay");
+            ui.label(RichText::new("A recorded session: nothing is sent to any unit.").color(AMBER));
+            let (a, b) = r.span_us();
+            ui.horizontal(|ui| {
+                let label = if r.playing() { "Pause" } else { "Play" };
+                if ui.button(label).clicked() {
+                    r.set_playing(!r.playing());
+                }
+                let was = (r.position_us().saturating_sub(a)) as f64 * 1e-6;
+                let mut t = was;
+                let len = b.saturating_sub(a) as f64 * 1e-6;
+                // seek only on a real move of the slider (not its rounding)
+                let moved = ui
+                    .add(egui::Slider::new(&mut t, 0.0..=len).text("Time s").smart_aim(false))
+                    .changed();
+                if moved && (t - was).abs() > 1e-4 {
+                    r.seek(a + (t * 1e6) as u64);
+                }
+            });
+            ui.separator();
+        }
         ui.heading("Control");
         ui.horizontal(|ui| {
             ui.label("Mode");
@@ -674,6 +701,49 @@ pub fn open_device(cfg: &crate::config::DeviceConfig, robot: &Robot) -> Result<d
         robot.clone(),
         SupervisorConfig::default(),
     ))
+}
+
+/// Opens the console window on a recorded session (`--replay FILE`).
+pub fn run_replay(path: &std::path::Path) -> ExitCode {
+    let rec = match crate::replay::Recording::load(path) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("dissector-console: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let control = crate::replay::ReplayControl::new(rec);
+    let native = eframe::NativeOptions {
+        viewport: egui::ViewportBuilder::default()
+            .with_title(format!("dissector-console — replay of {}", path.display()))
+            .with_inner_size([1280.0, 800.0]),
+        renderer: eframe::Renderer::Wgpu,
+        dithering: false,
+        ..eframe::NativeOptions::default()
+    };
+    let result = eframe::run_native(
+        "dissector-console",
+        native,
+        Box::new(move |cc| {
+            let start = Instant::now();
+            let clock: crate::video::Clock = Arc::new(move || start.elapsed().as_micros() as u64);
+            Ok(Box::new(ConsoleApp::with_video(
+                Box::new(control),
+                Robot::default(),
+                cc.wgpu_render_state.as_ref(),
+                crate::config::VideoConfig::default(),
+                true,
+                clock,
+            )))
+        }),
+    );
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("dissector-console: cannot open the console window: {e}");
+            ExitCode::from(1)
+        }
+    }
 }
 
 /// Opens the console window on the configured device (demo mode: the

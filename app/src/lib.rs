@@ -11,6 +11,7 @@ pub mod input;
 pub mod joystick_cmd;
 pub mod kin;
 pub mod record;
+pub mod replay;
 pub mod scene;
 pub mod sim_cmd;
 pub mod validate_cmd;

@@ -31,6 +31,9 @@ struct Cli {
     /// Do not record the session.
     #[arg(long)]
     no_record: bool,
+    /// Replay a recorded session (MCAP) instead of running one.
+    #[arg(long, value_name = "FILE")]
+    replay: Option<PathBuf>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -57,6 +60,7 @@ fn main() -> ExitCode {
         Some(Command::Validate(args)) => dissector_console::validate_cmd::run(args),
         // Without a device configuration (or with --demo) the console runs
         // on the simulated unit.
+        None if cli.replay.is_some() => gui::run_replay(cli.replay.as_deref().unwrap_or(std::path::Path::new(""))),
         None => {
             let device = match (&cli.config, cli.demo) {
                 (Some(path), false) => match dissector_console::config::DeviceConfig::load(path) {

@@ -35,20 +35,11 @@ pub struct ValidateArgs {
 /// # Errors
 /// The file cannot be read or holds no tick.
 pub fn model_track(path: &Path, robot: &Robot) -> Result<Vec<TimedPoint>, String> {
-    let bytes = std::fs::read(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-    if !bytes.starts_with(mcap::MAGIC) {
-        return Err(format!("{}: not an MCAP recording", path.display()));
-    }
-    let stream = mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
-        .map_err(|e| format!("{}: not an MCAP recording: {e}", path.display()))?;
     let mut out = Vec::new();
-    for m in stream {
-        // a recording killed mid-chunk ends in an error: keep what came before
-        let Ok(m) = m else { break };
-        if m.channel.topic != "/control/tick" {
+    for (topic, log_time, v) in crate::record::read_messages(path)? {
+        if topic != "/control/tick" {
             continue;
         }
-        let v: serde_json::Value = serde_json::from_slice(&m.data).map_err(|e| format!("{}: a tick is not JSON: {e}", path.display()))?;
         let j = if v["measured"].is_object() {
             &v["measured"]
         } else {
@@ -56,7 +47,7 @@ pub fn model_track(path: &Path, robot: &Robot) -> Result<Vec<TimedPoint>, String
         };
         if let Ok(j) = serde_json::from_value::<dissector_core::Joints>(j.clone()) {
             out.push(TimedPoint {
-                t_s: m.log_time as f64 * 1e-9,
+                t_s: log_time as f64 * 1e-9,
                 p: robot.forward(&j).tip_in_base(),
             });
         }

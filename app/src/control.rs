@@ -413,6 +413,10 @@ impl Controller {
     fn record_tick(&mut self, now_us: u64, d: &DeviceSnapshot, input: Option<&InputSample>) {
         use crate::record::{Record, StatsRecord, TickRecord};
         let Some(r) = &self.recorder else { return };
+        if let Some(text) = r.take_notice() {
+            self.say(now_us, Severity::Warning, text);
+        }
+        let Some(r) = &self.recorder else { return };
         if let Some(i) = input
             && self.last_recorded_input_us != Some(i.t_us)
         {

@@ -183,7 +183,30 @@ fn channels() -> [(&'static str, &'static str, serde_json::Value); 5] {
 pub struct RecordSink {
     tx: SyncSender<Record>,
     dropped: Arc<AtomicU64>,
+    /// A sentence for the operator from the recorder thread (disk space, a
+    /// write error), taken once.
+    notice: Arc<std::sync::Mutex<Option<String>>>,
 }
+
+/// Free space on the file system holding `path`, bytes.
+///
+/// # Errors
+/// The file system cannot be asked.
+pub fn free_bytes(path: &Path) -> std::io::Result<u64> {
+    let dir = if path.is_dir() {
+        path
+    } else {
+        path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."))
+    };
+    let v = rustix::fs::statvfs(dir)?;
+    Ok(v.f_bavail.saturating_mul(v.f_frsize))
+}
+
+/// Below this much free space a recording warns.
+pub const WARN_FREE_BYTES: u64 = 1 << 30;
+/// Below this much it stops (the file is finished and kept), so that the
+/// disk never fills up under the console.
+pub const STOP_FREE_BYTES: u64 = 100 << 20;
 
 impl RecordSink {
     /// Hands a record to the recorder; drops it (and counts it) when the
@@ -201,6 +224,12 @@ impl RecordSink {
     #[must_use]
     pub fn dropped(&self) -> u64 {
         self.dropped.load(Ordering::Relaxed)
+    }
+
+    /// The recorder's latest sentence for the operator, once.
+    #[must_use]
+    pub fn take_notice(&self) -> Option<String> {
+        self.notice.try_lock().ok().and_then(|mut n| n.take())
     }
 }
 
@@ -257,6 +286,14 @@ impl Recorder {
     /// # Errors
     /// The file cannot be created or its header written.
     pub fn start(path: &Path, metadata: &[(&str, String)]) -> Result<Self, RecordError> {
+        if let Ok(free) = free_bytes(path)
+            && free < STOP_FREE_BYTES
+        {
+            return Err(RecordError::Write {
+                path: path.display().to_string(),
+                why: format!("only {} MB free on its disk", free >> 20),
+            });
+        }
         let file = std::fs::File::create(path).map_err(|e| RecordError::Create {
             path: path.display().to_string(),
             source: e,
@@ -289,13 +326,45 @@ impl Recorder {
         w.flush().map_err(werr)?;
         let (tx, rx): (SyncSender<Record>, Receiver<Record>) = std::sync::mpsc::sync_channel(16_384);
         let dropped = Arc::new(AtomicU64::new(0));
+        let notice: Arc<std::sync::Mutex<Option<String>>> = Arc::default();
+        let (note, where_) = (notice.clone(), path.to_owned());
+        let say = move |text: String| {
+            if let Ok(mut n) = note.lock() {
+                *n = Some(text);
+            }
+        };
+        if let Ok(free) = free_bytes(path)
+            && free < WARN_FREE_BYTES
+        {
+            say(format!("Recording with only {} MB free on the disk.", free >> 20));
+        }
         let thread = std::thread::Builder::new()
             .name("recorder".into())
             .spawn(move || {
                 let mut seq = [0u32; 5];
                 let mut written = 0u64;
                 let mut last_flush = Instant::now();
+                let mut last_disk = Instant::now();
+                let mut warned = false;
                 loop {
+                    // free disk, every 5 s: warn once when low, stop before full
+                    if last_disk.elapsed() >= Duration::from_secs(5) {
+                        last_disk = Instant::now();
+                        if let Ok(free) = free_bytes(&where_) {
+                            if free < STOP_FREE_BYTES {
+                                say(format!(
+                                    "Recording stopped: only {} MB left on the disk. What was recorded is kept in {}.",
+                                    free >> 20,
+                                    where_.display()
+                                ));
+                                break;
+                            }
+                            if free < WARN_FREE_BYTES && !warned {
+                                warned = true;
+                                say(format!("The disk holding the recording has only {} MB free.", free >> 20));
+                            }
+                        }
+                    }
                     match rx.recv_timeout(Duration::from_millis(50)) {
                         Ok(r) => {
                             write_all(&mut w, &ids, &mut seq, &r)?;
@@ -322,7 +391,7 @@ impl Recorder {
                 source: e,
             })?;
         Ok(Self {
-            sink: Some(RecordSink { tx, dropped }),
+            sink: Some(RecordSink { tx, dropped, notice }),
             thread: Some(thread),
             path: path.to_owned(),
         })
@@ -407,6 +476,7 @@ mod tests {
         let sink = RecordSink {
             tx,
             dropped: Arc::default(),
+            notice: Arc::default(),
         };
         for k in 0..5 {
             sink.emit(Record::Log(LogRecord {
@@ -416,5 +486,11 @@ mod tests {
             }));
         }
         assert_eq!(sink.dropped(), 3);
+    }
+
+    #[test]
+    fn free_space_is_read_for_a_file_to_be() {
+        let free = free_bytes(&std::env::temp_dir().join("not-yet-there.mcap")).unwrap();
+        assert!(free > 0);
     }
 }

@@ -224,8 +224,9 @@ fn a_recorded_session_replays_with_play_and_pause_and_drives_nothing() {
     std::thread::sleep(std::time::Duration::from_millis(100));
     h.run_steps(2);
     assert_eq!(h.state().snapshot().unwrap().t_us, paused, "paused stays");
-    // the buttons that would move a robot reach nothing
-    h.get_by_label("E-STOP  (Esc)").click();
+    // nothing that would move a robot is offered, and keys reach nothing
+    assert!(!shows(&h, "E-STOP  (Esc)") && !shows(&h, "Enable drives") && !shows(&h, "Tip mode"));
+    h.key_press(egui::Key::Escape);
     h.run_steps(2);
     assert!(!shows(&h, "PRESSED"), "a replay has no unit to stop");
     let _ = std::fs::remove_dir_all(&dir);

@@ -547,6 +547,48 @@ impl ConsoleApp {
             });
             ui.separator();
         }
+        if self.control.replay().is_some() {
+            // a replay moves nothing: only what the views show
+            ui.checkbox(&mut self.show_ghost, "Measured shape (ghost)");
+            ui.checkbox(&mut self.show_phantom, "Vessel phantom");
+        } else {
+            self.operator_controls(ui, s);
+        }
+        ui.separator();
+        let st = &s.stats;
+        // a replay runs no loop: its figures are the recording's, in /control/stats
+        if !s.replay {
+            ui.label(format!(
+                "Control loop {:.0} Hz (period {:.0} µs), jitter p99 {:.0} µs",
+                st.rate_hz, st.period_us, st.jitter_p99_us
+            ));
+            ui.label(format!(
+                "Overruns {} · late wake-ups {} · work p99 {:.0} µs",
+                st.overruns, st.late_ticks, st.work_p99_us
+            ));
+        }
+        ui.label(format!(
+            "Input to command p99 {:.0} µs · screen {:.0} fps (UI {:.1} ms)",
+            st.latency_p99_us,
+            self.fps(),
+            self.ui_ms
+        ));
+        if let Some(u) = &s.device.unit {
+            ui.label(format!(
+                "Unit {} · firmware {}.{}.{}",
+                u.serial, u.firmware[0], u.firmware[1], u.firmware[2]
+            ));
+        }
+        if let Some(c) = s.device.commanded {
+            let p = self.robot.forward(&c).tip_in_base();
+            ui.label(format!("Tip ({:.1}, {:.1}, {:.1}) mm", p.x, p.y, p.z));
+        }
+        ui.separator();
+        self.plots(ui, s);
+    }
+
+    /// Mode, segment, scale, tour, views, e-stop, drives, deadman.
+    fn operator_controls(&mut self, ui: &mut egui::Ui, s: &Snapshot) {
         ui.heading("Control");
         ui.horizontal(|ui| {
             ui.label("Mode");
@@ -610,34 +652,6 @@ impl ConsoleApp {
             .size(11.0)
             .color(GREY),
         );
-        ui.separator();
-        let st = &s.stats;
-        ui.label(format!(
-            "Control loop {:.0} Hz (period {:.0} µs), jitter p99 {:.0} µs",
-            st.rate_hz, st.period_us, st.jitter_p99_us
-        ));
-        ui.label(format!(
-            "Overruns {} · late wake-ups {} · work p99 {:.0} µs",
-            st.overruns, st.late_ticks, st.work_p99_us
-        ));
-        ui.label(format!(
-            "Input to command p99 {:.0} µs · screen {:.0} fps (UI {:.1} ms)",
-            st.latency_p99_us,
-            self.fps(),
-            self.ui_ms
-        ));
-        if let Some(u) = &s.device.unit {
-            ui.label(format!(
-                "Unit {} · firmware {}.{}.{}",
-                u.serial, u.firmware[0], u.firmware[1], u.firmware[2]
-            ));
-        }
-        if let Some(c) = s.device.commanded {
-            let p = self.robot.forward(&c).tip_in_base();
-            ui.label(format!("Tip ({:.1}, {:.1}, {:.1}) mm", p.x, p.y, p.z));
-        }
-        ui.separator();
-        self.plots(ui, s);
     }
 
     fn plots(&self, ui: &mut egui::Ui, s: &Snapshot) {

@@ -115,9 +115,6 @@ struct HangingCamera {
 }
 
 impl dissector_console::video::FrameSource for HangingCamera {
-    fn name(&self) -> String {
-        "Hanging camera".into()
-    }
     fn open(&mut self) -> Result<(String, Vec<dissector_console::video::CameraMode>), dissector_console::video::VideoError> {
         let mode = |fps| dissector_console::video::CameraMode {
             width: 8,

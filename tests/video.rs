@@ -23,9 +23,6 @@ struct Scripted {
 }
 
 impl FrameSource for Scripted {
-    fn name(&self) -> String {
-        "Synthetic".into()
-    }
     fn open(&mut self) -> Result<(String, Vec<dissector_console::video::CameraMode>), VideoError> {
         self.opens.fetch_add(1, Ordering::SeqCst);
         Ok(("4x2 synthetic".into(), Vec::new()))

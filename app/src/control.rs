@@ -413,10 +413,6 @@ impl Controller {
     fn record_tick(&mut self, now_us: u64, d: &DeviceSnapshot, input: Option<&InputSample>) {
         use crate::record::{Record, StatsRecord, TickRecord};
         let Some(r) = &self.recorder else { return };
-        if let Some(text) = r.take_notice() {
-            self.say(now_us, Severity::Warning, text);
-        }
-        let Some(r) = &self.recorder else { return };
         if let Some(i) = input
             && self.last_recorded_input_us != Some(i.t_us)
         {
@@ -448,6 +444,11 @@ impl Controller {
         }));
         if now_us.saturating_sub(self.last_stats_record_us) >= 1_000_000 {
             self.last_stats_record_us = now_us;
+            // the recorder's sentences (disk space), once a second
+            if let Some(text) = r.take_notice() {
+                self.say(now_us, Severity::Warning, text);
+            }
+            let Some(r) = &self.recorder else { return };
             let st = self.stats(now_us);
             r.emit(Record::Stats(StatsRecord {
                 t_us: now_us,

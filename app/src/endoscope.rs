@@ -163,29 +163,15 @@ impl EndoscopeRenderer {
             label: Some("video_blit.wgsl"),
             source: wgpu::ShaderSource::Wgsl(VIDEO_BLIT_WGSL.into()),
         });
-        let frag = wgpu::ShaderStages::FRAGMENT;
+        let [image, sampler] = scene::image_entries();
         let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("video blit"),
             entries: &[
-                wgpu::BindGroupLayoutEntry {
-                    binding: 0,
-                    visibility: frag,
-                    ty: wgpu::BindingType::Texture {
-                        sample_type: wgpu::TextureSampleType::Float { filterable: true },
-                        view_dimension: wgpu::TextureViewDimension::D2,
-                        multisampled: false,
-                    },
-                    count: None,
-                },
-                wgpu::BindGroupLayoutEntry {
-                    binding: 1,
-                    visibility: frag,
-                    ty: wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Filtering),
-                    count: None,
-                },
+                image,
+                sampler,
                 wgpu::BindGroupLayoutEntry {
                     binding: 2,
-                    visibility: frag,
+                    visibility: wgpu::ShaderStages::FRAGMENT,
                     ty: wgpu::BindingType::Buffer {
                         ty: wgpu::BufferBindingType::Uniform,
                         has_dynamic_offset: false,
@@ -201,12 +187,7 @@ impl EndoscopeRenderer {
             immediate_size: 0,
         });
         let pipeline = scene::fullscreen_pipeline(device, &pl, &module, format, "video blit");
-        let sampler = device.create_sampler(&wgpu::SamplerDescriptor {
-            label: Some("video blit"),
-            mag_filter: wgpu::FilterMode::Linear,
-            min_filter: wgpu::FilterMode::Linear,
-            ..wgpu::SamplerDescriptor::default()
-        });
+        let sampler = scene::linear_sampler(device, "video blit");
         let params = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("video blit"),
             size: 32,
@@ -385,24 +366,17 @@ impl EndoscopeRenderer {
         base_from_camera: &Isometry3<f64>,
         settings: &EndoscopeSettings,
         output: Output,
-    ) -> bool {
-        let recreated = self.ensure_target(device, settings);
+    ) {
+        self.ensure_target(device, settings);
         let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("endoscope") });
         let next = (self.current + 1) % 2;
         self.encode(queue, &mut enc, phantom, base_from_camera, settings, output, next);
         queue.submit([enc.finish()]);
-        recreated
     }
 
     /// The last image.
     #[must_use]
     pub fn texture(&self) -> Option<&wgpu::Texture> {
         self.targets.get(self.current).map(|(t, _)| t)
-    }
-
-    /// Image `which` (0 or 1).
-    #[must_use]
-    pub fn view(&self, which: usize) -> Option<&wgpu::TextureView> {
-        self.targets.get(which).map(|(_, v)| v)
     }
 }

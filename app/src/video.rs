@@ -64,7 +64,6 @@ pub struct CameraMode {
 /// A source of frames, made and used on its capture thread only (so that it
 /// need not be `Send`: nokhwa's camera is not).
 pub trait FrameSource {
-    fn name(&self) -> String;
     /// Opens the device; returns its format in words and the formats it offers.
     ///
     /// # Errors
@@ -386,10 +385,6 @@ impl CameraSource {
 }
 
 impl FrameSource for CameraSource {
-    fn name(&self) -> String {
-        format!("Camera {}", self.index)
-    }
-
     fn open(&mut self) -> Result<(String, Vec<CameraMode>), VideoError> {
         use nokhwa::pixel_format::RgbFormat;
         use nokhwa::utils::{CameraFormat, CameraIndex, FrameFormat, RequestedFormat, RequestedFormatType, Resolution};

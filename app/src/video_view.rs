@@ -18,6 +18,8 @@ use std::time::{Duration, Instant};
 pub enum Source {
     Simulated,
     Camera(u32),
+    /// A feed given by the program (tests' synthetic sources).
+    Injected,
 }
 
 /// The simulated endoscope: its renderer lives in egui's callback
@@ -144,7 +146,7 @@ impl VideoPanel {
     /// Shows frames from `source` (a test's synthetic source, for one),
     /// called `name`.
     pub fn use_feed(&mut self, name: &str, make: impl FnOnce() -> Box<dyn FrameSource> + Send + 'static) {
-        self.source = Source::Camera(u32::MAX);
+        self.source = Source::Injected;
         self.texture = None;
         self.shown_seq = 0;
         self.feed = Some(VideoFeed::start(name, make, self.clock.clone(), Duration::from_secs(1)));
@@ -166,18 +168,13 @@ impl VideoPanel {
         }
     }
 
-    #[must_use]
-    pub fn source(&self) -> Source {
-        self.source
-    }
-
     /// The message over the video, if any.
     #[must_use]
     pub fn message(&self) -> Option<String> {
         match self.source {
             Source::Simulated if self.sim.is_none() => Some("The simulated endoscope needs the wgpu renderer".into()),
             Source::Simulated => None,
-            Source::Camera(_) => self.feed.as_ref().and_then(VideoFeed::message),
+            Source::Camera(_) | Source::Injected => self.feed.as_ref().and_then(VideoFeed::message),
         }
     }
 
@@ -186,7 +183,7 @@ impl VideoPanel {
         ui.horizontal(|ui| {
             let name = |s: Source, cams: &[(u32, String)]| match s {
                 Source::Simulated => "Simulated endoscope".to_owned(),
-                Source::Camera(u32::MAX) => "Test source".to_owned(),
+                Source::Injected => "Test source".to_owned(),
                 Source::Camera(i) => cams
                     .iter()
                     .find(|(k, _)| *k == i)
@@ -200,7 +197,6 @@ impl VideoPanel {
                     let mut listed: Vec<u32> = self.cameras.iter().map(|(i, _)| *i).collect();
                     if let Source::Camera(i) = self.source
                         && !listed.contains(&i)
-                        && i != u32::MAX
                     {
                         listed.push(i);
                     }
@@ -267,7 +263,7 @@ impl VideoPanel {
                 let tex = r.callback_resources.get::<EndoscopeRenderer>()?.texture()?;
                 crate::scene::read_rgba(&sim.rs.device, &sim.rs.queue, tex).ok()
             }
-            Source::Camera(_) => {
+            Source::Camera(_) | Source::Injected => {
                 let f = self.feed.as_ref()?.latest()?;
                 Some((f.width, f.height, f.rgba.to_vec()))
             }
@@ -353,7 +349,7 @@ impl VideoPanel {
                     info,
                 })
             }
-            Source::Camera(_) => {
+            Source::Camera(_) | Source::Injected => {
                 let feed = self.feed.as_ref()?;
                 let f = feed.latest()?;
                 if f.seq != self.shown_seq {

@@ -66,6 +66,22 @@ fn a_headless_demo_recording_reads_back_with_every_channel() {
         "every message written is read"
     );
     assert_eq!(r["metadata"]["session"]["unit_serial"], "SIM-DEMO");
+    // the second half is in tip mode: those ticks carry the IK's status and
+    // timing, the segment-mode ones none
+    let ticks: Vec<serde_json::Value> = dissector_console::record::read_messages(&path)
+        .unwrap()
+        .into_iter()
+        .filter(|(topic, _, _)| topic == "/control/tick")
+        .map(|(_, _, v)| v)
+        .collect();
+    let tip: Vec<_> = ticks.iter().filter(|t| t["mode"] == "tip").collect();
+    assert!(tip.len() > 500, "{} tip-mode ticks", tip.len());
+    for t in &tip {
+        assert!(t["ik_us"].as_f64().is_some_and(|us| us > 0.0), "{t}");
+        assert!(t["ik_iterations"].as_u64().is_some(), "{t}");
+    }
+    assert!(ticks.iter().filter(|t| t["mode"] == "segment").all(|t| t["ik_us"].is_null()));
+    assert!(doc["ik_solve_us"]["p99"].as_f64().unwrap() > 0.0, "{doc}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -87,5 +87,15 @@ fn validation_recovers_a_known_frame_and_reports_the_injected_noise() {
     assert!(r["tracker_lines_skipped"].as_u64().unwrap() > 0, "the Missing lines were skipped");
     let lines = std::fs::read_to_string(&pairs_csv).unwrap().lines().count();
     assert_eq!(lines as u64, r["pairs"].as_u64().unwrap() + 1, "a header and a line a pair");
+    // per bending plane: the planes the tour visited hold every pair, each
+    // with an error at the injected noise
+    let planes = r["by_bending_plane"].as_array().unwrap();
+    assert!(planes.len() >= 2, "{r}");
+    let in_planes: u64 = planes.iter().map(|p| p["pairs"].as_u64().unwrap()).sum();
+    assert_eq!(in_planes, r["pairs"].as_u64().unwrap());
+    for p in planes.iter().filter(|p| p["pairs"].as_u64().unwrap() >= 30) {
+        let e = p["rmse_mm"].as_f64().unwrap();
+        assert!((e - expected).abs() < 0.25 * expected, "plane {p}");
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }

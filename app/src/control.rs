@@ -144,6 +144,10 @@ pub struct LoopStats {
     /// Work time of one iteration (inputs, IK, supervisor, link).
     pub work_p99_us: f64,
     pub work_max_us: f64,
+    /// Inverse solves in tip mode: wall time, microseconds (0 when none).
+    pub ik_p50_us: f64,
+    pub ik_p99_us: f64,
+    pub ik_max_us: f64,
 }
 
 /// One plot sample: (time s, commanded, measured).
@@ -249,6 +253,11 @@ pub struct Controller {
     target: Option<Point3<f64>>,
     joint_goal: Option<Joints>,
     ik_status: Option<IkStatus>,
+    /// The last solve: wall time (a diagnostic, never a control input) and
+    /// FK + Jacobian evaluations.
+    ik_us: f64,
+    ik_iterations: u32,
+    ik_times: VecDeque<f64>,
     out_of_reach: bool,
     tour: Option<Tour>,
     tour_enabled: bool,
@@ -340,6 +349,9 @@ impl Controller {
             target: None,
             joint_goal: None,
             ik_status: None,
+            ik_us: 0.0,
+            ik_iterations: 0,
+            ik_times: VecDeque::new(),
             out_of_reach: false,
             tour: None,
             tour_enabled: cfg.tour_after_idle_us.is_some(),
@@ -439,6 +451,8 @@ impl Controller {
                 .then_some(self.ik_status)
                 .flatten()
                 .map(|s| format!("{s:?}")),
+            ik_us: (self.mode == Mode::Tip).then_some(self.ik_us),
+            ik_iterations: (self.mode == Mode::Tip).then_some(self.ik_iterations),
             out_of_reach: self.out_of_reach,
             work_us: self.work.back().copied().unwrap_or(0.0),
         }));
@@ -825,6 +839,9 @@ impl Controller {
             latency_max_us: self.latency.iter().copied().fold(0.0, f64::max),
             work_p99_us: percentile(&self.work, 0.99),
             work_max_us: self.work.iter().copied().fold(0.0, f64::max),
+            ik_p50_us: percentile(&self.ik_times, 0.5),
+            ik_p99_us: percentile(&self.ik_times, 0.99),
+            ik_max_us: self.ik_times.iter().copied().fold(0.0, f64::max),
         }
     }
 
@@ -892,6 +909,7 @@ impl Controller {
     /// IK towards `target`, warm from `base`; the target is clamped to what
     /// is reachable.
     fn solve_tip(&mut self, target: Point3<f64>, base: &Joints) -> Joints {
+        let began = Instant::now();
         let s = self.ik.solve(
             &IkTarget {
                 tip_in_base: target,
@@ -899,6 +917,9 @@ impl Controller {
             },
             Some(base),
         );
+        self.ik_us = began.elapsed().as_secs_f64() * 1e6;
+        self.ik_iterations = s.iterations;
+        push(&mut self.ik_times, self.ik_us);
         self.ik_status = Some(s.status);
         self.out_of_reach = s.status == IkStatus::Unreachable && !s.step_limited;
         self.target = Some(if self.out_of_reach {

@@ -19,6 +19,9 @@ use std::time::{Duration, Instant};
 /// One record of the session. Times are the console clock, microseconds.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(untagged)]
+// Ticks are nearly every record: boxing them would allocate on the control
+// thread a thousand times a second to save channel slots.
+#[allow(clippy::large_enum_variant)]
 pub enum Record {
     /// Every control tick.
     Tick(TickRecord),
@@ -49,6 +52,10 @@ pub struct TickRecord {
     /// Magnetic-encoder counts of the last telemetry.
     pub magnetic_counts: Option<[i32; 6]>,
     pub ik_status: Option<String>,
+    /// Wall time of this tick's inverse solve, microseconds (tip mode).
+    pub ik_us: Option<f64>,
+    /// FK + Jacobian evaluations of that solve.
+    pub ik_iterations: Option<u32>,
     pub out_of_reach: bool,
     /// Work of the previous iteration, microseconds.
     pub work_us: f64,
@@ -133,6 +140,8 @@ fn channels() -> [(&'static str, &'static str, serde_json::Value); 5] {
                     "motor_targets": counts,
                     "magnetic_counts": counts,
                     "ik_status": {"type": ["string", "null"]},
+                    "ik_us": {"type": ["number", "null"], "description": "wall time of the inverse solve, microseconds"},
+                    "ik_iterations": {"type": ["integer", "null"], "description": "FK + Jacobian evaluations of the solve"},
                     "out_of_reach": {"type": "boolean"},
                     "work_us": {"type": "number"}
                 },

@@ -5,7 +5,7 @@
 
 use clap::Args;
 use dissector_core::Robot;
-use dissector_core::validation::{TimedPoint, validate};
+use dissector_core::validation::{TimedPoint, Validation, bending_plane_deg, validate};
 use nalgebra::Point3;
 use serde_json::json;
 use std::path::{Path, PathBuf};
@@ -108,6 +108,60 @@ pub fn parse_tracker(name: &str, text: &str) -> Result<(Vec<TimedPoint>, usize),
     Ok((out, skipped))
 }
 
+/// Every paired sample as CSV: time, model tip, tracker tip (base frame),
+/// error, bending plane (empty when straight).
+#[must_use]
+pub fn pairs_csv(v: &Validation) -> String {
+    let mut text = String::from(
+        "t_s,model_x_mm,model_y_mm,model_z_mm,tracker_x_mm,tracker_y_mm,tracker_z_mm,error_mm,bending_plane_deg\n",
+    );
+    for (t, m, k, e) in &v.samples {
+        let plane = bending_plane_deg(m).map(|p| p.to_string()).unwrap_or_default();
+        text.push_str(&format!(
+            "{t:.6},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{e:.4},{plane}\n",
+            m.x, m.y, m.z, k.x, k.y, k.z
+        ));
+    }
+    text
+}
+
+/// The report as JSON: offset, frame, RMSE and maximum, and per bending
+/// plane.
+#[must_use]
+pub fn report_json(v: &Validation) -> serde_json::Value {
+    let t = v.base_from_tracker.translation.vector;
+    let (roll, pitch, yaw) = v.base_from_tracker.rotation.euler_angles();
+    json!({
+        "pairs": v.pairs,
+        "offset_s": v.offset_s,
+        "base_from_tracker": {
+            "translation_mm": [t.x, t.y, t.z],
+            "rotation_rpy_deg": [roll.to_degrees(), pitch.to_degrees(), yaw.to_degrees()],
+        },
+        "rmse_mm": v.rmse_mm,
+        "max_mm": v.max_mm,
+        "by_bending_plane": v.by_plane.iter().map(|p| json!({
+            "plane_deg": p.plane_deg,
+            "pairs": p.pairs,
+            "rmse_mm": p.rmse_mm,
+            "max_mm": p.max_mm,
+        })).collect::<Vec<_>>(),
+    })
+}
+
+/// The whole validation from two files, as the screen runs it.
+///
+/// # Errors
+/// Either file unreadable or unusable, or no validation possible; in words.
+pub fn validate_files(recording: &Path, tracker: &Path, max_offset_s: f64) -> Result<Validation, String> {
+    let robot = Robot::default();
+    let model = model_track(recording, &robot)?;
+    let name = tracker.display().to_string();
+    let text = std::fs::read_to_string(tracker).map_err(|e| format!("cannot read {name}: {e}"))?;
+    let (samples, _) = parse_tracker(&name, &text)?;
+    validate(&model, &samples, max_offset_s.abs()).map_err(|e| e.to_string())
+}
+
 pub fn run(args: ValidateArgs) -> ExitCode {
     let robot = Robot::default();
     let model = match model_track(&args.recording, &robot) {
@@ -136,36 +190,16 @@ pub fn run(args: ValidateArgs) -> ExitCode {
         }
     };
     if let Some(out) = &args.csv_out {
-        let mut text = String::from("t_s,model_x_mm,model_y_mm,model_z_mm,tracker_x_mm,tracker_y_mm,tracker_z_mm,error_mm\n");
-        for (t, m, k, e) in &v.samples {
-            text.push_str(&format!(
-                "{t:.6},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{e:.4}\n",
-                m.x, m.y, m.z, k.x, k.y, k.z
-            ));
-        }
-        if let Err(e) = std::fs::write(out, text) {
+        if let Err(e) = std::fs::write(out, pairs_csv(&v)) {
             eprintln!("dissector-console validate: cannot write {}: {e}", out.display());
             return ExitCode::from(2);
         }
     }
-    let t = v.base_from_tracker.translation.vector;
-    let (roll, pitch, yaw) = v.base_from_tracker.rotation.euler_angles();
-    println!(
-        "{}",
-        json!({
-            "model_samples": model.len(),
-            "tracker_samples": tracker.len(),
-            "tracker_lines_skipped": skipped,
-            "pairs": v.pairs,
-            "offset_s": v.offset_s,
-            "base_from_tracker": {
-                "translation_mm": [t.x, t.y, t.z],
-                "rotation_rpy_deg": [roll.to_degrees(), pitch.to_degrees(), yaw.to_degrees()],
-            },
-            "rmse_mm": v.rmse_mm,
-            "max_mm": v.max_mm,
-        })
-    );
+    let mut report = report_json(&v);
+    report["model_samples"] = json!(model.len());
+    report["tracker_samples"] = json!(tracker.len());
+    report["tracker_lines_skipped"] = json!(skipped);
+    println!("{report}");
     ExitCode::SUCCESS
 }
 

@@ -122,6 +122,61 @@ pub struct Validation {
     pub max_mm: f64,
     /// Per sample: (model time s, model tip, tracker tip in base, error mm).
     pub samples: Vec<(f64, Point3<f64>, Point3<f64>, f64)>,
+    /// The error in each bending plane visited (paper Fig. fkval c, d).
+    pub by_plane: Vec<PlaneError>,
+}
+
+/// Below this distance from the base axis the model tip is "straight": its
+/// bending plane is undefined.
+pub const STRAIGHT_WITHIN_MM: f64 = 1.0;
+
+/// The bending plane of a model tip, degrees in {0, 45, 90, 135}: the plane
+/// through the base axis and the tip, folded to [0, 180) (a plane bent to
+/// phi and to phi + 180 deg is one plane), to the nearest 45 deg as in the
+/// paper's experiment; `None` for a tip within [`STRAIGHT_WITHIN_MM`] of the
+/// axis.
+#[must_use]
+pub fn bending_plane_deg(tip_in_base: &Point3<f64>) -> Option<u32> {
+    let lateral = tip_in_base.x.hypot(tip_in_base.y);
+    if lateral < STRAIGHT_WITHIN_MM {
+        return None;
+    }
+    let phi = tip_in_base.y.atan2(tip_in_base.x).to_degrees().rem_euclid(180.0);
+    Some(((phi / 45.0).round() as u32 % 4) * 45)
+}
+
+/// Tip error of the samples in one bending plane.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlaneError {
+    /// `None`: the straight tube.
+    pub plane_deg: Option<u32>,
+    pub pairs: usize,
+    pub rmse_mm: f64,
+    pub max_mm: f64,
+}
+
+/// The samples grouped by [`bending_plane_deg`] of their model tip: the
+/// straight ones first, then 0, 45, 90, 135 deg; planes with no sample are
+/// left out.
+#[must_use]
+pub fn by_bending_plane(samples: &[(f64, Point3<f64>, Point3<f64>, f64)]) -> Vec<PlaneError> {
+    let planes = [None, Some(0), Some(45), Some(90), Some(135)];
+    planes
+        .iter()
+        .filter_map(|&plane| {
+            let e: Vec<f64> = samples
+                .iter()
+                .filter(|s| bending_plane_deg(&s.1) == plane)
+                .map(|s| s.3)
+                .collect();
+            (!e.is_empty()).then(|| PlaneError {
+                plane_deg: plane,
+                pairs: e.len(),
+                rmse_mm: (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt(),
+                max_mm: e.iter().copied().fold(0.0, f64::max),
+            })
+        })
+        .collect()
 }
 
 /// Aligns the tracker in time with the model (the offset within
@@ -196,6 +251,7 @@ pub fn validate(model: &[TimedPoint], tracker: &[TimedPoint], max_offset_s: f64)
         pairs: n,
         rmse_mm,
         max_mm,
+        by_plane: by_bending_plane(&samples),
         samples,
     })
 }
@@ -264,5 +320,37 @@ mod tests {
         let expected = sigma * 3f64.sqrt();
         assert!((v.rmse_mm - expected).abs() < 0.1 * expected, "rmse {} vs {expected}", v.rmse_mm);
         assert!(v.max_mm > v.rmse_mm);
+        // the spiral (radius 8 mm) sweeps every plane; the planes hold every pair
+        let planes: Vec<_> = v.by_plane.iter().map(|p| p.plane_deg).collect();
+        assert_eq!(planes, [Some(0), Some(45), Some(90), Some(135)]);
+        assert_eq!(v.by_plane.iter().map(|p| p.pairs).sum::<usize>(), v.pairs);
+        for p in &v.by_plane {
+            assert!((p.rmse_mm - expected).abs() < 0.2 * expected, "{p:?}");
+        }
+    }
+
+    #[test]
+    fn bending_planes_fold_and_bin() {
+        let at = |deg: f64, r: f64| {
+            let a = deg.to_radians();
+            bending_plane_deg(&Point3::new(r * a.cos(), r * a.sin(), 40.0))
+        };
+        assert_eq!(at(0.0, 5.0), Some(0));
+        assert_eq!(at(180.0, 5.0), Some(0), "phi and phi + 180 are one plane");
+        assert_eq!(at(-45.0, 5.0), Some(135));
+        assert_eq!(at(100.0, 5.0), Some(90));
+        assert_eq!(at(170.0, 5.0), Some(0), "nearest 45 deg, wrapping at 180");
+        assert_eq!(at(60.0, 0.5), None, "straight");
+        // a sample with a known error lands in its plane, alone
+        let s = [
+            (0.0, Point3::new(0.0, 6.0, 40.0), Point3::new(0.0, 6.0, 41.0), 1.0),
+            (0.1, Point3::new(0.0, 6.0, 40.0), Point3::new(0.0, 6.0, 43.0), 3.0),
+            (0.2, Point3::new(0.2, 0.1, 45.0), Point3::new(0.2, 0.1, 45.5), 0.5),
+        ];
+        let p = by_bending_plane(&s);
+        assert_eq!(p.len(), 2);
+        assert_eq!((p[0].plane_deg, p[0].pairs), (None, 1));
+        assert_eq!((p[1].plane_deg, p[1].pairs, p[1].max_mm), (Some(90), 2, 3.0));
+        assert!((p[1].rmse_mm - 5f64.sqrt()).abs() < 1e-12);
     }
 }

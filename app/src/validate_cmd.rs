@@ -189,11 +189,11 @@ pub fn run(args: ValidateArgs) -> ExitCode {
             return ExitCode::from(1);
         }
     };
-    if let Some(out) = &args.csv_out {
-        if let Err(e) = std::fs::write(out, pairs_csv(&v)) {
-            eprintln!("dissector-console validate: cannot write {}: {e}", out.display());
-            return ExitCode::from(2);
-        }
+    if let Some(out) = &args.csv_out
+        && let Err(e) = std::fs::write(out, pairs_csv(&v))
+    {
+        eprintln!("dissector-console validate: cannot write {}: {e}", out.display());
+        return ExitCode::from(2);
     }
     let mut report = report_json(&v);
     report["model_samples"] = json!(model.len());

@@ -185,19 +185,26 @@ fn a_stalled_camera_is_reported_while_the_console_stays_responsive() {
     assert!(shows(&h, "TIP"));
 }
 
-#[test]
-fn a_recorded_session_replays_with_play_and_pause_and_drives_nothing() {
-    use dissector_console::replay::{Recording, ReplayControl};
-    let dir = std::env::temp_dir().join(format!("dissector-replay-{}", std::process::id()));
+/// A headless demo session of `seconds` recorded into a fresh directory:
+/// (the directory, the recording).
+fn recorded_demo(name: &str, seconds: &str) -> (std::path::PathBuf, std::path::PathBuf) {
+    let dir = std::env::temp_dir().join(format!("dissector-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("s.mcap");
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_dissector-console"))
-        .args(["demo", "--headless", "--seconds", "2", "--record"])
+        .args(["demo", "--headless", "--seconds", seconds, "--record"])
         .arg(&path)
         .output()
         .unwrap();
-    assert!(out.status.success());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    (dir, path)
+}
+
+#[test]
+fn a_recorded_session_replays_with_play_and_pause_and_drives_nothing() {
+    use dissector_console::replay::{Recording, ReplayControl};
+    let (dir, path) = recorded_demo("replay", "2");
     let rec = Recording::load(&path).unwrap();
     let (a, b) = rec.span_us();
     assert!(b - a > 1_500_000, "{a} {b}");
@@ -226,5 +233,83 @@ fn a_recorded_session_replays_with_play_and_pause_and_drives_nothing() {
     h.key_press(egui::Key::Escape);
     h.run_steps(2);
     assert!(!shows(&h, "PRESSED"), "a replay has no unit to stop");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_replay_is_validated_against_a_tracker_file_with_a_table_plot_and_export() {
+    use dissector_console::replay::{Recording, ReplayControl};
+    use dissector_core::validation::{sample, standard_normal};
+    use egui::accesskit::Role;
+    let (dir, path) = recorded_demo("replay-val", "4");
+    let rec = Recording::load(&path).unwrap();
+    // a tracker at 40 Hz in its own frame and clock, 0.2 mm noise per axis
+    let track = rec.model_track(&Robot::default());
+    let frame = nalgebra::Isometry3::new(nalgebra::Vector3::new(30.0, -20.0, 100.0), nalgebra::Vector3::new(0.2, 0.4, -0.9));
+    let (t0, t1) = (track[0].t_s, track.last().unwrap().t_s);
+    let mut rng = 11u64;
+    let mut csv = String::from("Timestamp,Tx,Ty,Tz,Quality\n");
+    let mut t = t0;
+    while t < t1 {
+        let p = sample(&track, t).unwrap();
+        let noise = nalgebra::Vector3::new(standard_normal(&mut rng), standard_normal(&mut rng), standard_normal(&mut rng)) * 0.2;
+        let q = frame.inverse() * (p + noise);
+        csv.push_str(&format!("{:.4},{:.4},{:.4},{:.4},0.1\n", t + 1.5, q.x, q.y, q.z));
+        t += 0.025;
+    }
+    let tracker = dir.join("aurora.csv");
+    std::fs::write(&tracker, csv).unwrap();
+    let mut h = Harness::builder()
+        .with_size(egui::vec2(1280.0, 800.0))
+        .build_eframe(move |_cc| ConsoleApp::new(Box::new(ReplayControl::new(rec)), Robot::default(), None));
+    h.run_steps(3);
+    h.get_by_role_and_label(Role::TextInput, "Tracker CSV").focus();
+    h.run_steps(1);
+    h.get_by_role_and_label(Role::TextInput, "Tracker CSV")
+        .type_text(&tracker.display().to_string());
+    h.run_steps(2);
+    h.get_by_label("Validate").click();
+    for _ in 0..100 {
+        h.run_steps(1);
+        if shows(&h, "Bending plane") {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    assert!(shows(&h, "Bending plane"), "the report's table is shown");
+    // the window's first frame only sizes it
+    h.run_steps(3);
+    let rmse = h
+        .query_all_by_label_contains("RMSE ")
+        .find_map(|n| n.value().filter(|l| l.contains("maximum")))
+        .expect("the RMSE line");
+    eprintln!("{rmse}");
+
+    let v: f64 = rmse.split_whitespace().nth(1).unwrap().parse().unwrap();
+    let expected = 0.2 * 3f64.sqrt();
+    assert!((v - expected).abs() < 0.15 * expected, "{rmse} vs {expected:.3}");
+    assert!(
+        shows(&h, "0°") || shows(&h, "45°") || shows(&h, "90°") || shows(&h, "135°"),
+        "a row per bending plane"
+    );
+    h.get_by_label("Export CSV").click();
+    h.run_steps(2);
+    let pairs = std::fs::read_to_string(dir.join("aurora-pairs.csv")).expect("the pairs exported beside the tracker file");
+    assert!(pairs.starts_with("t_s,model_x_mm") && pairs.lines().count() > 100);
+    assert!(h.query_all_by_label_contains("Written to").next().is_some());
+    // a file that is not there is said, and the replay goes on
+    h.get_by_role_and_label(Role::TextInput, "Tracker CSV").focus();
+    h.run_steps(1);
+    h.get_by_role_and_label(Role::TextInput, "Tracker CSV").type_text("-missing");
+    h.run_steps(1);
+    h.get_by_label("Validate").click();
+    for _ in 0..40 {
+        h.run_steps(1);
+        if h.query_all_by_label_contains("Validation failed").next().is_some() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(25));
+    }
+    assert!(h.query_all_by_label_contains("cannot read").next().is_some());
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -46,6 +46,7 @@ pub struct ConsoleApp {
     /// The phantom's translucent mesh, built once.
     phantom_mesh: Vec<scene::Vertex>,
     show_phantom: bool,
+    validation: crate::validation_view::ValidationPanel,
     fov_rad: f64,
     /// Resolution of the 3D view's image relative to the screen.
     view_scale: f32,
@@ -106,6 +107,7 @@ impl ConsoleApp {
             video: panel,
             phantom_mesh: phantom_scene.backdrop,
             show_phantom: demo,
+            validation: crate::validation_view::ValidationPanel::new(),
             fov_rad,
             view_scale,
         }
@@ -514,6 +516,7 @@ impl ConsoleApp {
             });
             ui.allocate_rect(all, egui::Sense::hover());
         });
+        self.validation.window(ui.ctx());
         // Live state: the next frame soon, but at most ~60 a second. A
         // software rasteriser's swapchain that is outrun stalls for hundreds
         // of milliseconds waiting for the X server to release an image.
@@ -546,6 +549,8 @@ impl ConsoleApp {
                 }
             });
             ui.separator();
+            self.validation.controls(ui, r);
+            ui.separator();
         }
         if self.control.replay().is_some() {
             // a replay moves nothing: only what the views show
@@ -567,12 +572,16 @@ impl ConsoleApp {
                 st.overruns, st.late_ticks, st.work_p99_us
             ));
         }
-        ui.label(format!(
-            "Input to command p99 {:.0} µs · screen {:.0} fps (UI {:.1} ms)",
-            st.latency_p99_us,
-            self.fps(),
-            self.ui_ms
-        ));
+        if s.replay {
+            ui.label(format!("Screen {:.0} fps (UI {:.1} ms)", self.fps(), self.ui_ms));
+        } else {
+            ui.label(format!(
+                "Input to command p99 {:.0} µs · screen {:.0} fps (UI {:.1} ms)",
+                st.latency_p99_us,
+                self.fps(),
+                self.ui_ms
+            ));
+        }
         if let Some(u) = &s.device.unit {
             ui.label(format!(
                 "Unit {} · firmware {}.{}.{}",

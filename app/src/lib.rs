@@ -15,5 +15,6 @@ pub mod replay;
 pub mod scene;
 pub mod sim_cmd;
 pub mod validate_cmd;
+pub mod validation_view;
 pub mod video;
 pub mod video_view;

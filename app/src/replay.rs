@@ -93,6 +93,21 @@ impl Recording {
         Ok(rec)
     }
 
+    /// The model's tip at every tick: FK of the measured joints, the
+    /// commanded ones where nothing was measured.
+    #[must_use]
+    pub fn model_track(&self, robot: &dissector_core::Robot) -> Vec<dissector_core::validation::TimedPoint> {
+        self.ticks
+            .iter()
+            .filter_map(|t| {
+                t.measured.or(t.commanded).map(|j| dissector_core::validation::TimedPoint {
+                    t_s: t.t_us as f64 * 1e-6,
+                    p: robot.forward(&j).tip_in_base(),
+                })
+            })
+            .collect()
+    }
+
     /// (first, last) tick time, microseconds.
     #[must_use]
     pub fn span_us(&self) -> (u64, u64) {
@@ -159,6 +174,9 @@ pub trait Replay {
     fn seek(&self, t_us: u64);
     fn playing(&self) -> bool;
     fn set_playing(&self, on: bool);
+    /// The model's tip over the session (FK of the measured joints, the
+    /// commanded ones where nothing was measured), for validation.
+    fn model_track(&self) -> Vec<dissector_core::validation::TimedPoint>;
 }
 
 struct State {
@@ -237,5 +255,8 @@ impl Replay for ReplayControl {
         let mut s = self.state.borrow_mut();
         s.playing = on;
         s.last = on.then(Instant::now);
+    }
+    fn model_track(&self) -> Vec<dissector_core::validation::TimedPoint> {
+        self.rec.model_track(&dissector_core::Robot::default())
     }
 }

@@ -149,17 +149,15 @@ pub fn report_json(v: &Validation) -> serde_json::Value {
     })
 }
 
-/// The whole validation from two files, as the screen runs it.
+/// A model track against a tracker file, as the screen runs it.
 ///
 /// # Errors
-/// Either file unreadable or unusable, or no validation possible; in words.
-pub fn validate_files(recording: &Path, tracker: &Path, max_offset_s: f64) -> Result<Validation, String> {
-    let robot = Robot::default();
-    let model = model_track(recording, &robot)?;
+/// The file unreadable or unusable, or no validation possible; in words.
+pub fn validate_against_file(model: &[TimedPoint], tracker: &Path, max_offset_s: f64) -> Result<Validation, String> {
     let name = tracker.display().to_string();
     let text = std::fs::read_to_string(tracker).map_err(|e| format!("cannot read {name}: {e}"))?;
     let (samples, _) = parse_tracker(&name, &text)?;
-    validate(&model, &samples, max_offset_s.abs()).map_err(|e| e.to_string())
+    validate(model, &samples, max_offset_s.abs()).map_err(|e| format!("{name}: {e}"))
 }
 
 pub fn run(args: ValidateArgs) -> ExitCode {

@@ -224,6 +224,22 @@ impl Robot {
         self.joints_from_motor_angles(&Self::motor_angles_from_counts(c, self.transmission.magnetic_counts_per_turn))
     }
 
+    /// The joints a unit's magnetic encoders report: [`Self::joints_from_magnetic_counts`]
+    /// with a reading less than [`NESTED_DEADBAND_MM`] below the nested
+    /// boundary put on it (`q_d = 0`). The model is discontinuous there (a
+    /// nested distal segment is forced to the proximal's plane and
+    /// curvature), and a distal segment held at the boundary reads a few
+    /// micrometres either side of it from the motors' following error alone:
+    /// without this the measured shape would flick between bent and forced.
+    #[must_use]
+    pub fn measured_joints(&self, c: &EncoderCounts) -> Joints {
+        let mut j = self.joints_from_magnetic_counts(c);
+        if j.q_d_mm < 0.0 && j.q_d_mm > -NESTED_DEADBAND_MM {
+            j.q_d_mm = 0.0;
+        }
+        j
+    }
+
     /// The largest joint error one count of quantisation can cause, per joint
     /// (mm or rad), for bounding encoder round trips.
     #[must_use]
@@ -241,9 +257,39 @@ impl Robot {
     }
 }
 
+/// How far below `q_d = 0` a measured distal translation is still taken as
+/// on the boundary, mm: well under the 0.05 mm gap between the tubes, well
+/// over the following error of a held axis.
+pub const NESTED_DEADBAND_MM: f64 = 0.01;
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_reading_just_below_the_nested_boundary_is_on_it() {
+        let r = Robot::default();
+        let bent = Joints {
+            d_d_mm: 1.5,
+            phi_d_rad: 0.8,
+            ..Joints::default()
+        };
+        let tip = r.forward(&bent).tip_in_base();
+        for (q_d, on_boundary) in [(-0.004, true), (-0.009, true), (-0.03, false), (0.004, false)] {
+            let j = Joints { q_d_mm: q_d, ..bent };
+            let m = r.measured_joints(&r.magnetic_counts(&j));
+            if on_boundary {
+                assert_eq!(m.q_d_mm, 0.0);
+                // the bent distal segment stays bent: no jump of the tip
+                assert!((r.forward(&m).tip_in_base() - tip).norm() < 0.01, "{q_d}");
+            } else {
+                assert!((m.q_d_mm - q_d).abs() < 1e-3, "{q_d}: {}", m.q_d_mm);
+            }
+        }
+        // the model's jump the deadband avoids
+        let nested = Joints { q_d_mm: -0.004, ..bent };
+        assert!((r.forward(&nested).tip_in_base() - tip).norm() > 1.0);
+    }
 
     #[test]
     fn pull_turns_thread_against_spline() {

@@ -265,7 +265,7 @@ impl<T: Transport> Device<T> {
             LinkEvent::Lost => self.fault(Fault::LinkLost),
             LinkEvent::Telemetry(t) => {
                 let counts: [i64; 6] = std::array::from_fn(|i| i64::from(t.motors[i].magnetic_counts));
-                let measured = self.robot.joints_from_magnetic_counts(&counts);
+                let measured = self.robot.measured_joints(&counts);
                 self.measured = Some(measured);
                 if let Some(rs) = self.reset_seq
                     && t.last_seq.wrapping_sub(rs) < 32768

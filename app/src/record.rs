@@ -211,6 +211,9 @@ pub fn free_bytes(path: &Path) -> std::io::Result<u64> {
     Ok(v.f_bavail.saturating_mul(v.f_frsize))
 }
 
+/// Free space of the file system holding a path, bytes.
+pub type DiskProbe = Arc<dyn Fn(&Path) -> std::io::Result<u64> + Send + Sync>;
+
 /// Below this much free space a recording warns.
 pub const WARN_FREE_BYTES: u64 = 1 << 30;
 /// Below this much it stops (the file is finished and kept), so that the
@@ -295,6 +298,15 @@ impl Recorder {
     /// # Errors
     /// The file cannot be created or its header written.
     pub fn start(path: &Path, metadata: &[(&str, String)]) -> Result<Self, RecordError> {
+        Self::start_with(path, metadata, Arc::new(free_bytes), Duration::from_secs(5))
+    }
+
+    /// [`Self::start`] with the free-space probe and how often the recorder
+    /// asks it (a test's small or filling disk).
+    ///
+    /// # Errors
+    /// As [`Self::start`].
+    pub fn start_with(path: &Path, metadata: &[(&str, String)], free_bytes: DiskProbe, check_every: Duration) -> Result<Self, RecordError> {
         if let Ok(free) = free_bytes(path)
             && free < STOP_FREE_BYTES
         {
@@ -357,7 +369,7 @@ impl Recorder {
                 let mut warned = false;
                 loop {
                     // free disk, every 5 s: warn once when low, stop before full
-                    if last_disk.elapsed() >= Duration::from_secs(5) {
+                    if last_disk.elapsed() >= check_every {
                         last_disk = Instant::now();
                         if let Ok(free) = free_bytes(&where_) {
                             if free < STOP_FREE_BYTES {
@@ -495,6 +507,57 @@ mod tests {
             }));
         }
         assert_eq!(sink.dropped(), 3);
+    }
+
+    fn log(k: u64) -> Record {
+        Record::Log(LogRecord {
+            t_us: k,
+            severity: "Info".into(),
+            text: format!("line {k}"),
+        })
+    }
+
+    #[test]
+    fn a_disk_too_full_refuses_warns_and_stops_keeping_what_was_recorded() {
+        let dir = std::env::temp_dir().join(format!("dissector-disk-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let fixed = |mb: u64| -> DiskProbe { Arc::new(move |_: &Path| Ok(mb << 20)) };
+        // under 100 MB: refused, said, no file made
+        let e = Recorder::start_with(&dir.join("a.mcap"), &[], fixed(60), Duration::from_millis(20))
+            .err()
+            .expect("refused");
+        assert!(e.to_string().contains("only 60 MB free"), "{e}");
+        assert!(!dir.join("a.mcap").exists());
+        // under 1 GB: records, with a warning
+        let r = Recorder::start_with(&dir.join("b.mcap"), &[], fixed(500), Duration::from_millis(20)).unwrap();
+        assert!(r.sink().take_notice().unwrap().contains("only 500 MB free"));
+        r.sink().emit(log(1));
+        assert_eq!(r.finish().unwrap(), 1);
+        // a disk that fills during the session: stopped, said, the file kept
+        let free_mb = Arc::new(AtomicU64::new(5000));
+        let f2 = free_mb.clone();
+        let probe: DiskProbe = Arc::new(move |_: &Path| Ok(f2.load(Ordering::Relaxed) << 20));
+        let path = dir.join("c.mcap");
+        let r = Recorder::start_with(&path, &[], probe, Duration::from_millis(20)).unwrap();
+        let sink = r.sink();
+        for k in 0..10 {
+            sink.emit(log(k));
+        }
+        std::thread::sleep(Duration::from_millis(100));
+        assert_eq!(sink.take_notice(), None, "plenty of space: nothing to say");
+        free_mb.store(800, Ordering::Relaxed);
+        std::thread::sleep(Duration::from_millis(100));
+        assert!(sink.take_notice().unwrap().contains("only 800 MB free"));
+        free_mb.store(40, Ordering::Relaxed);
+        std::thread::sleep(Duration::from_millis(150));
+        let n = sink.take_notice().unwrap();
+        assert!(n.starts_with("Recording stopped: only 40 MB left") && n.contains("c.mcap"), "{n}");
+        sink.emit(log(99)); // after the stop: dropped, not written
+        assert_eq!(r.finish().unwrap(), 10);
+        let back = read_messages(&path).unwrap();
+        assert_eq!(back.len(), 10, "every record before the stop is in the finished file");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

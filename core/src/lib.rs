@@ -16,6 +16,7 @@
 //!   registration, tip error.
 
 pub mod arc;
+pub mod calibration;
 pub mod config;
 pub mod ik;
 pub mod kinematics;

@@ -4,8 +4,14 @@
 //! joints ──▶ tube rotations psi, pulls D, module insertions e
 //!        ──▶ gear outputs (spline, thread, lead) per module
 //!        ──▶ motor angles  = sign · (G · output + zero_offset)
-//!        ──▶ encoder counts (magnetic AS5048B and built-in), tracked across turns
+//!        ──▶ encoder counts, tracked across turns: the built-in encoder on
+//!            the motor shaft, the magnetic encoder (AS5048B) on the gear
+//!            output it drives, reading `motor angle / G` (same sign and
+//!            zero: the gear couples them, backlash aside)
 //! ```
+//!
+//! With the magnet behind the gear, the two encoders' ratio is the gear
+//! ratio: a slipping or wrong gear shows (the calibration checks it).
 //!
 //! Every map has its exact inverse; the only loss is the rounding to whole
 //! encoder counts.
@@ -169,9 +175,17 @@ impl Robot {
         ])
     }
 
-    fn drives(&self) -> [&MotorDrive; 6] {
+    /// The six drives in [`Motor::ALL`] order.
+    #[must_use]
+    pub fn drives(&self) -> [&MotorDrive; 6] {
         let (p, d) = (&self.transmission.proximal, &self.transmission.distal);
         [&p.spline, &p.thread, &p.lead, &d.spline, &d.thread, &d.lead]
+    }
+
+    /// The six drives in [`Motor::ALL`] order, to change (calibration).
+    pub fn drives_mut(&mut self) -> [&mut MotorDrive; 6] {
+        let (p, d) = (&mut self.transmission.proximal, &mut self.transmission.distal);
+        [&mut p.spline, &mut p.thread, &mut p.lead, &mut d.spline, &mut d.thread, &mut d.lead]
     }
 
     #[must_use]
@@ -212,16 +226,42 @@ impl Robot {
         std::array::from_fn(|i| c[i] as f64 * k)
     }
 
+    /// Motor angles to the angles the magnetic encoders read (each on the
+    /// gear output of its motor: `motor / G`).
+    #[must_use]
+    pub fn magnetic_angles_from_motor_angles(&self, m: &MotorAngles) -> MotorAngles {
+        let drives = self.drives();
+        std::array::from_fn(|i| m[i] / drives[i].gear_ratio)
+    }
+
     /// Joints to magnetic-encoder (AS5048B) counts.
     #[must_use]
     pub fn magnetic_counts(&self, j: &Joints) -> EncoderCounts {
-        Self::counts_from_motor_angles(&self.motor_angles(j), self.transmission.magnetic_counts_per_turn)
+        Self::counts_from_motor_angles(
+            &self.magnetic_angles_from_motor_angles(&self.motor_angles(j)),
+            self.transmission.magnetic_counts_per_turn,
+        )
+    }
+
+    /// Magnetic-encoder counts to motor angles.
+    #[must_use]
+    pub fn motor_angles_from_magnetic_counts(&self, c: &EncoderCounts) -> MotorAngles {
+        let drives = self.drives();
+        let out = Self::motor_angles_from_counts(c, self.transmission.magnetic_counts_per_turn);
+        std::array::from_fn(|i| out[i] * drives[i].gear_ratio)
     }
 
     /// Magnetic-encoder counts to joints.
     #[must_use]
     pub fn joints_from_magnetic_counts(&self, c: &EncoderCounts) -> Joints {
-        self.joints_from_motor_angles(&Self::motor_angles_from_counts(c, self.transmission.magnetic_counts_per_turn))
+        self.joints_from_motor_angles(&self.motor_angles_from_magnetic_counts(c))
+    }
+
+    /// Joints to motor-target counts: motor-shaft angles at the magnetic
+    /// encoders' resolution (16384 a motor turn), what `MotorTargets` carry.
+    #[must_use]
+    pub fn motor_target_counts(&self, j: &Joints) -> EncoderCounts {
+        Self::counts_from_motor_angles(&self.motor_angles(j), self.transmission.magnetic_counts_per_turn)
     }
 
     /// The joints a unit's magnetic encoders report: [`Self::joints_from_magnetic_counts`]
@@ -241,12 +281,24 @@ impl Robot {
     }
 
     /// The largest joint error one count of quantisation can cause, per joint
-    /// (mm or rad), for bounding encoder round trips.
+    /// (mm or rad), for an encoder of `counts_per_turn` on each motor shaft,
+    /// for bounding encoder round trips.
     #[must_use]
     pub fn count_resolution(&self, counts_per_turn: u32) -> [f64; 6] {
         let step = TAU / f64::from(counts_per_turn);
         let drives = self.drives();
-        let out: [f64; 6] = std::array::from_fn(|i| step / drives[i].gear_ratio.abs());
+        self.resolution_from_output_steps(std::array::from_fn(|i| step / drives[i].gear_ratio.abs()))
+    }
+
+    /// [`Self::count_resolution`] of the magnetic encoders (on the gear
+    /// outputs).
+    #[must_use]
+    pub fn magnetic_resolution(&self) -> [f64; 6] {
+        let step = TAU / f64::from(self.transmission.magnetic_counts_per_turn);
+        self.resolution_from_output_steps([step; 6])
+    }
+
+    fn resolution_from_output_steps(&self, out: [f64; 6]) -> [f64; 6] {
         let (p, d) = (&self.transmission.proximal, &self.transmission.distal);
         let pull_p = (out[0] + out[1]) * p.thread_pitch_mm / TAU;
         let ins_p = out[2] * p.lead_pitch_mm / TAU;

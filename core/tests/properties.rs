@@ -111,7 +111,7 @@ proptest! {
         // is within one count's resolution
         let counts = r.magnetic_counts(&j);
         prop_assert_eq!(r.magnetic_counts(&r.joints_from_magnetic_counts(&counts)), counts);
-        let res = r.count_resolution(r.transmission.magnetic_counts_per_turn);
+        let res = r.magnetic_resolution();
         let q = r.joints_from_magnetic_counts(&counts).to_vector() - j.to_vector();
         for i in 0..6 {
             prop_assert!(q[i].abs() <= res[i] + 1e-12, "{} off by {} > {}", joint::NAMES[i], q[i], res[i]);

@@ -3,16 +3,18 @@
 //!
 //! - six motors with first-order velocity dynamics, velocity and current
 //!   limits, and gear backlash between motor and output;
-//! - per motor a built-in encoder (incremental, zero at power-up) and an
-//!   AS5048B magnetic encoder (quantised, noisy, with field magnitude and
-//!   diagnostics), both tracked across turns;
+//! - per motor a built-in encoder on the motor shaft (incremental, zero at
+//!   power-up) and an AS5048B magnetic encoder on the gear output it drives
+//!   (quantised, noisy, with field magnitude and diagnostics, reading
+//!   `motor / G` behind the backlash), both tracked across turns;
 //! - a DRV5055 hall sensor on each translation (lead) axis, with a field
-//!   bump around an origin that is hidden from the console (seeded);
+//!   bump whose peak is the axis' origin, hidden from the console (seeded);
 //! - hidden, seeded zero offsets of every motor, so that calibration has
 //!   something real to find ([`SimUnit::truth`]);
 //! - the unit's own watchdog: drives off 100 ms after the last valid command;
 //! - unit-side faults to inject: motor stall, encoder loss, hall missing,
-//!   slipping gear (encoder/motor disagreement), weak magnet.
+//!   slipping gear (encoder/motor disagreement), weak magnet, a magnetic
+//!   encoder mounted reversed.
 //!
 //! Time never comes from a clock here: [`SimUnit::advance`] moves it.
 
@@ -39,8 +41,10 @@ pub struct SimConfig {
     /// Motor velocity limit, counts/s.
     pub max_velocity_cps: f64,
     pub current_limit_ma: f64,
-    /// Backlash between motor and output, counts.
+    /// Backlash between motor and output, motor counts (16384 a turn).
     pub backlash_counts: f64,
+    /// Motor turns per output turn, per motor (the robot description's).
+    pub gear_ratio: [f64; 6],
     /// Built-in encoder counts per motor turn.
     pub motor_cpt: f64,
     /// Standard deviation of the magnetic-encoder noise, counts.
@@ -49,8 +53,8 @@ pub struct SimConfig {
     pub hall_amplitude: f64,
     pub hall_width_counts: f64,
     pub hall_noise: f64,
-    /// Range of the hidden offsets: motor zeros within +- this (counts),
-    /// hall origins within +- this of the lead motor's zero.
+    /// Range of the hidden offsets: motor zeros within +- this (motor
+    /// counts from power-up).
     pub hidden_offset_range_counts: f64,
 }
 
@@ -67,6 +71,7 @@ impl Default for SimConfig {
             max_velocity_cps: 16384.0 * 150.0, // 150 turns/s (9000 rpm)
             current_limit_ma: 400.0,
             backlash_counts: 40.0,
+            gear_ratio: [16.0, 16.0, 4.0, 16.0, 16.0, 4.0],
             motor_cpt: 2048.0,
             magnetic_noise_counts: 0.7,
             hall_amplitude: 900.0,
@@ -83,7 +88,8 @@ pub struct HiddenTruth {
     /// Motor position (magnetic counts from power-up) at which the joint is
     /// at its true zero.
     pub zero_counts: [f64; 6],
-    /// Output position (lead-motor magnetic counts) of each hall peak.
+    /// Output position (lead-motor counts, behind the backlash) of each hall
+    /// peak: the translation origin, so the lead motors' zeros.
     pub hall_origin_counts: [f64; 2],
     /// Offset of each magnet's raw angle against the motor's zero.
     pub magnet_phase_counts: [f64; 6],
@@ -102,6 +108,9 @@ pub enum UnitFault {
     Slip(usize),
     /// The magnet is too weak (low magnitude, COMP high).
     WeakMagnet(usize),
+    /// The magnetic encoder is mounted reversed: it counts against the
+    /// motor.
+    ReversedEncoder(usize),
 }
 
 #[derive(Debug, Clone, Default)]
@@ -122,6 +131,7 @@ struct SimMotor {
     encoder_loss: bool,
     slipping: bool,
     weak_magnet: bool,
+    reversed: bool,
 }
 
 /// One homing sweep in progress.
@@ -164,7 +174,7 @@ impl SimUnit {
         let r = cfg.hidden_offset_range_counts;
         let draw = |rng: &mut fastrand::Rng| (rng.f64() * 2.0 - 1.0) * r;
         let zero_counts: [f64; 6] = std::array::from_fn(|_| draw(&mut rng));
-        let hall_origin_counts = [zero_counts[2] + draw(&mut rng) * 0.25, zero_counts[5] + draw(&mut rng) * 0.25];
+        let hall_origin_counts = [zero_counts[LEAD_MOTORS[0]], zero_counts[LEAD_MOTORS[1]]];
         let magnet_phase_counts = std::array::from_fn(|_| rng.f64() * MAGNETIC_CPT);
         Self::with_truth(
             cfg,
@@ -254,6 +264,7 @@ impl SimUnit {
             UnitFault::HallMissing(a) => self.hall_missing[a % 2] = true,
             UnitFault::Slip(m) => self.motors[m % 6].slipping = true,
             UnitFault::WeakMagnet(m) => self.motors[m % 6].weak_magnet = true,
+            UnitFault::ReversedEncoder(m) => self.motors[m % 6].reversed = true,
         }
     }
 
@@ -407,7 +418,7 @@ impl SimUnit {
         }
         let on = self.drives_on();
         let alpha = (dt / self.cfg.motor_time_constant_s).min(1.0);
-        for m in &mut self.motors {
+        for (i, m) in self.motors.iter_mut().enumerate() {
             let v_cmd = if on {
                 (self.cfg.position_gain * (m.target - m.pos)).clamp(-m.vel_limit, m.vel_limit)
             } else {
@@ -434,7 +445,8 @@ impl SimUnit {
                 m.out = m.pos + half;
             }
             if m.slipping {
-                m.slip -= 0.3 * (m.pos - prev);
+                // the magnetic encoder (output counts) loses 30 % of the motion
+                m.slip -= 0.3 * (m.pos - prev) / self.cfg.gear_ratio[i];
             }
             // stall detection: current at its limit while asked to move
             let asked = on && (m.target - m.pos).abs() > 50.0;
@@ -512,7 +524,9 @@ impl SimUnit {
                 (4000, diag::OCF)
             };
             if !m.encoder_loss {
-                m.mag_counts = (m.pos + m.slip + noise).round() as i32;
+                let out = m.out / self.cfg.gear_ratio[i] + m.slip;
+                let sign = if m.reversed { -1.0 } else { 1.0 };
+                m.mag_counts = (sign * out + noise).round() as i32;
             }
             let angle = (f64::from(m.mag_counts) + self.truth.magnet_phase_counts[i]).rem_euclid(MAGNETIC_CPT) as u16 & 0x3fff;
             *slot = MotorTelemetry {
@@ -607,8 +621,9 @@ mod tests {
         }
         let t = c.last_telemetry(&mut u);
         assert_eq!(t.state, UnitState::Enabled);
-        assert!((t.motors[0].magnetic_counts - 16384).abs() < 5, "{:?}", t.motors[0]);
-        assert!((t.motors[5].magnetic_counts - 50_000).abs() < 5);
+        // the magnetic encoders on the gear outputs: motor / G, behind the backlash
+        assert!((t.motors[0].magnetic_counts - 1024).abs() < 5, "{:?}", t.motors[0]);
+        assert!((t.motors[5].magnetic_counts - 12_500).abs() < 10);
         assert_eq!(t.motors[0].motor_counts, 2048);
     }
 
@@ -793,9 +808,11 @@ mod tests {
         assert_eq!(u.state(), UnitState::Enabled);
         let peak = samples.iter().max_by_key(|s| s.1).unwrap();
         let origin = u.truth().hall_origin_counts[0];
-        // within the backlash and the sample spacing
+        assert_eq!(origin, u.truth().zero_counts[2], "the hall peak is the lead axis' origin");
+        // within the backlash and the sample spacing (magnetic = output = motor / G)
+        let g = u.config().gear_ratio[2];
         assert!(
-            (f64::from(peak.0) - origin).abs() < 0.1 * u.config().hall_width_counts,
+            (f64::from(peak.0) * g - origin).abs() < 0.1 * u.config().hall_width_counts,
             "{peak:?} vs {origin}"
         );
         assert!(peak.1 > 2048 + 800);

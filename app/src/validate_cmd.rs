@@ -112,9 +112,7 @@ pub fn parse_tracker(name: &str, text: &str) -> Result<(Vec<TimedPoint>, usize),
 /// error, bending plane (empty when straight).
 #[must_use]
 pub fn pairs_csv(v: &Validation) -> String {
-    let mut text = String::from(
-        "t_s,model_x_mm,model_y_mm,model_z_mm,tracker_x_mm,tracker_y_mm,tracker_z_mm,error_mm,bending_plane_deg\n",
-    );
+    let mut text = String::from("t_s,model_x_mm,model_y_mm,model_z_mm,tracker_x_mm,tracker_y_mm,tracker_z_mm,error_mm,bending_plane_deg\n");
     for (t, m, k, e) in &v.samples {
         let plane = bending_plane_deg(m).map(|p| p.to_string()).unwrap_or_default();
         text.push_str(&format!(

@@ -163,7 +163,9 @@ impl ValidationPanel {
         if export {
             // beside the tracker file: <name>-pairs.csv
             let src = PathBuf::from(self.tracker_path.trim());
-            let stem = src.file_stem().map_or_else(|| "tracker".into(), |s| s.to_string_lossy().to_string());
+            let stem = src
+                .file_stem()
+                .map_or_else(|| "tracker".into(), |s| s.to_string_lossy().to_string());
             let out = src.with_file_name(format!("{stem}-pairs.csv"));
             self.export = Some(
                 std::fs::write(&out, pairs_csv(v))

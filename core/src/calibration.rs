@@ -207,13 +207,21 @@ impl CalibrationFile {
         for (k, (m, want)) in self.motors.iter().zip(Motor::ALL).enumerate() {
             let f = |name: &str| format!("motors[{k}].{name}");
             if m.motor != want.name() {
-                return Err(bad(f("motor"), format!("{:?}", m.motor), &format!("\"{}\" (motors in order)", want.name())));
+                return Err(bad(
+                    f("motor"),
+                    format!("{:?}", m.motor),
+                    &format!("\"{}\" (motors in order)", want.name()),
+                ));
             }
             if m.sign != 1 && m.sign != -1 {
                 return Err(bad(f("sign"), m.sign.to_string(), "1 or -1"));
             }
             if !m.zero_offset_counts.is_finite() || m.zero_offset_counts.abs() > 1e9 {
-                return Err(bad(f("zero_offset_counts"), m.zero_offset_counts.to_string(), "a finite count within ±1e9"));
+                return Err(bad(
+                    f("zero_offset_counts"),
+                    m.zero_offset_counts.to_string(),
+                    "a finite count within ±1e9",
+                ));
             }
             if !(m.gear_ratio_measured.is_finite() && m.gear_ratio_measured > 0.0) {
                 return Err(bad(f("gear_ratio_measured"), m.gear_ratio_measured.to_string(), "> 0"));
@@ -223,7 +231,11 @@ impl CalibrationFile {
             }
         }
         if self.hall.len() != 2 {
-            return Err(bad("hall".into(), format!("{} entries", self.hall.len()), "2, one per translation axis"));
+            return Err(bad(
+                "hall".into(),
+                format!("{} entries", self.hall.len()),
+                "2, one per translation axis",
+            ));
         }
         for (k, h) in self.hall.iter().enumerate() {
             let nums = h.peaks_mm.iter().chain([&h.hysteresis_mm, &h.repeatability_mm, &h.amplitude]);
@@ -328,7 +340,9 @@ pub fn fit_peak(samples: &[(f64, f64)], min_amplitude: f64) -> Result<Peak, Peak
         .iter()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), s| (a.min(s.0), b.max(s.0)));
     let span = xmax - xmin;
-    let (tmin, tmax) = top.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), s| (a.min(s.0), b.max(s.0)));
+    let (tmin, tmax) = top
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), s| (a.min(s.0), b.max(s.0)));
     if tmin - xmin < 0.02 * span || xmax - tmax < 0.02 * span {
         return Err(PeakError::AtEdge);
     }
@@ -413,7 +427,10 @@ mod tests {
         assert!(matches!(e, CalibrationError::Parse { .. }), "{e}");
         assert!(c.check_unit("c.toml", "DSX-0007").is_ok());
         let e = c.check_unit("c.toml", "DSX-0008").unwrap_err();
-        assert_eq!(e.to_string(), "c.toml is the calibration of unit DSX-0007, but unit DSX-0008 is connected");
+        assert_eq!(
+            e.to_string(),
+            "c.toml is the calibration of unit DSX-0007, but unit DSX-0008 is connected"
+        );
     }
 
     #[test]

@@ -164,11 +164,7 @@ pub fn by_bending_plane(samples: &[(f64, Point3<f64>, Point3<f64>, f64)]) -> Vec
     planes
         .iter()
         .filter_map(|&plane| {
-            let e: Vec<f64> = samples
-                .iter()
-                .filter(|s| bending_plane_deg(&s.1) == plane)
-                .map(|s| s.3)
-                .collect();
+            let e: Vec<f64> = samples.iter().filter(|s| bending_plane_deg(&s.1) == plane).map(|s| s.3).collect();
             (!e.is_empty()).then(|| PlaneError {
                 plane_deg: plane,
                 pairs: e.len(),

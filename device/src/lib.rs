@@ -8,6 +8,7 @@
 //! protocol, serial and UDP transports, the simulated unit, the wireless
 //! joystick link"); so far it holds the wire protocol.
 
+pub mod calibration;
 pub mod joystick;
 pub mod link;
 pub mod protocol;

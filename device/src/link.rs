@@ -461,6 +461,10 @@ impl<T: Transport> Link<T> {
         self.transport.describe()
     }
     /// The transport, for fault injection in tests and for diagnostics.
+    #[must_use]
+    pub fn transport(&self) -> &T {
+        &self.transport
+    }
     pub fn transport_mut(&mut self) -> &mut T {
         &mut self.transport
     }

@@ -251,6 +251,12 @@ impl SimUnit {
     pub fn motor_position_counts(&self, motor: usize) -> f64 {
         self.motors[motor].pos
     }
+    /// True gear-output position (motor counts, behind the backlash): where
+    /// the tube really is, what an operator watching it sees.
+    #[must_use]
+    pub fn output_position_counts(&self, motor: usize) -> f64 {
+        self.motors[motor].out
+    }
     /// True motor velocity, for tests.
     #[must_use]
     pub fn motor_velocity_cps(&self, motor: usize) -> f64 {

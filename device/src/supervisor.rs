@@ -237,10 +237,55 @@ impl<T: Transport> Device<T> {
         }
     }
 
+    /// Replaces the robot description (a calibration applied to its
+    /// transmission). Drives go off: commands from the old transmission
+    /// must not continue through the new one.
+    pub fn set_robot(&mut self, robot: Robot) {
+        if self.want_enabled {
+            self.disable();
+        }
+        self.robot = robot;
+        self.measured = self.telemetry.as_ref().map(|t| {
+            let counts: [i64; 6] = std::array::from_fn(|i| i64::from(t.motors[i].magnetic_counts));
+            self.robot.measured_joints(&counts)
+        });
+    }
+
     /// One control tick: read the unit, then send motor targets towards
     /// `target` (or a heartbeat). `target = None` holds the last command.
     pub fn tick(&mut self, now_us: u64, target: Option<&Joints>) -> DeviceSnapshot {
         let dt = self.last_tick_us.map_or(0.0, |t| now_us.saturating_sub(t) as f64 * 1e-6);
+        self.poll(now_us);
+        let _ = self.send_tick(now_us, dt, target);
+        self.snapshot()
+    }
+
+    /// One tick of calibration: read the unit, then send `targets` (motor
+    /// counts, 16384 a motor turn) as they are, or a heartbeat. No joint
+    /// ranges, rate limits or tracking check apply (the joints are not yet
+    /// known): the caller (the calibration wizard) keeps every target within
+    /// its window. Faults and the e-stop still stop everything.
+    pub fn tick_raw(&mut self, now_us: u64, targets: Option<&[MotorTarget; 6]>) -> DeviceSnapshot {
+        self.poll(now_us);
+        let _ = self.send_raw(now_us, targets);
+        self.snapshot()
+    }
+
+    fn send_raw(&mut self, now_us: u64, targets: Option<&[MotorTarget; 6]>) -> Result<(), LinkError> {
+        self.send_pending(now_us)?;
+        self.commanded = None;
+        let moving = self.want_enabled && self.faults.is_empty() && !self.estop && *self.link.state() == LinkState::Connected;
+        if moving && let Some(t) = targets {
+            self.link.send(&Command::MotorTargets(*t))?;
+            self.last_send_us = now_us;
+        } else if now_us.saturating_sub(self.last_send_us) >= self.cfg.heartbeat_us && *self.link.state() == LinkState::Connected {
+            self.link.send(&Command::Heartbeat)?;
+            self.last_send_us = now_us;
+        }
+        Ok(())
+    }
+
+    fn poll(&mut self, now_us: u64) {
         self.last_tick_us = Some(now_us);
         match self.link.poll(now_us) {
             Ok(events) => {
@@ -253,8 +298,6 @@ impl<T: Transport> Device<T> {
         if let LinkState::Incompatible { version } = *self.link.state() {
             self.fault(Fault::Incompatible { version });
         }
-        let _ = self.send_tick(now_us, dt, target);
-        self.snapshot()
     }
 
     fn on_event(&mut self, now_us: u64, e: LinkEvent) {
@@ -308,7 +351,7 @@ impl<T: Transport> Device<T> {
         }
     }
 
-    fn send_tick(&mut self, now_us: u64, dt: f64, target: Option<&Joints>) -> Result<(), LinkError> {
+    fn send_pending(&mut self, now_us: u64) -> Result<(), LinkError> {
         let pending = std::mem::take(&mut self.pending);
         for c in &pending {
             let seq = self.link.send(c)?;
@@ -317,6 +360,11 @@ impl<T: Transport> Device<T> {
             }
             self.last_send_us = now_us;
         }
+        Ok(())
+    }
+
+    fn send_tick(&mut self, now_us: u64, dt: f64, target: Option<&Joints>) -> Result<(), LinkError> {
+        self.send_pending(now_us)?;
         self.limited = [false; 6];
         let moving = self.want_enabled && self.faults.is_empty() && !self.estop && *self.link.state() == LinkState::Connected;
         if moving && let Some(measured) = self.measured {

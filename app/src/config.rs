@@ -10,6 +10,7 @@
 //! baud = 1000000
 //! # udp = "192.168.4.1:5005"
 //! unit_serial = "DSX-0001"    # refuse any other unit
+//! calibration_dir = "calibration"   # <dir>/<unit serial>.toml, from the wizard
 //!
 //! [control]
 //! rate_hz = 1000
@@ -71,6 +72,9 @@ pub struct JoystickConfig {
 pub struct DeviceConfig {
     pub transport: Transport,
     pub unit_serial: Option<String>,
+    /// Where the calibration wizard saves, and the console loads, each
+    /// unit's calibration (`<dir>/<serial>.toml`).
+    pub calibration_dir: std::path::PathBuf,
     pub rate_hz: f64,
     pub joystick: Option<JoystickConfig>,
     pub gamepad: GamepadMapping,
@@ -120,6 +124,7 @@ impl Default for DeviceConfig {
         Self {
             transport: Transport::Sim,
             unit_serial: None,
+            calibration_dir: "calibration".into(),
             rate_hz: 1000.0,
             joystick: None,
             gamepad: GamepadMapping::default(),
@@ -346,6 +351,8 @@ struct RawDevice {
     udp_local: Option<String>,
     #[serde(default)]
     unit_serial: Option<String>,
+    #[serde(default)]
+    calibration_dir: Option<String>,
 }
 
 #[derive(Deserialize)]
@@ -457,6 +464,13 @@ impl DeviceConfig {
         Ok(Self {
             transport,
             unit_serial: d.unit_serial.clone(),
+            calibration_dir: match &d.calibration_dir {
+                Some(dir) if dir.trim().is_empty() => {
+                    return Err(field(file, "device.calibration_dir", "\"\"", "a folder"));
+                }
+                Some(dir) => dir.into(),
+                None => "calibration".into(),
+            },
             rate_hz,
             joystick,
             gamepad,

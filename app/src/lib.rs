@@ -2,6 +2,7 @@
 //! control thread, input devices, and the headless command lines. The
 //! binary `dissector-console` (main.rs) only parses arguments.
 
+pub mod calibration;
 pub mod config;
 pub mod control;
 pub mod demo;

@@ -48,6 +48,8 @@ enum Command {
     JoystickSim(joystick_cmd::JoystickArgs),
     /// The model's tip against tracker data: time alignment, registration, error report (JSON).
     Validate(dissector_console::validate_cmd::ValidateArgs),
+    /// The calibration wizard, headless against a simulated unit: recovered offsets beside the hidden true ones (JSON).
+    Calibrate(dissector_console::calibration::CalibrateArgs),
 }
 
 fn main() -> ExitCode {
@@ -58,6 +60,7 @@ fn main() -> ExitCode {
         Some(Command::Sim(args)) => sim_cmd::run(args),
         Some(Command::JoystickSim(args)) => joystick_cmd::run(args),
         Some(Command::Validate(args)) => dissector_console::validate_cmd::run(args),
+        Some(Command::Calibrate(args)) => dissector_console::calibration::run(args),
         // Without a device configuration (or with --demo) the console runs
         // on the simulated unit.
         None if cli.replay.is_some() => gui::run_replay(cli.replay.as_deref().unwrap_or(std::path::Path::new(""))),

@@ -313,3 +313,122 @@ fn a_replay_is_validated_against_a_tracker_file_with_a_table_plot_and_export() {
     assert!(h.query_all_by_label_contains("cannot read").next().is_some());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The console on an uncalibrated simulated unit (hidden offsets from
+/// `seed`), calibrations in `dir`, 100 ms of simulated time a frame.
+fn uncalibrated(seed: u64, dir: &std::path::Path, fault: Option<dissector_device::sim::UnitFault>) -> Harness<'static, ConsoleApp> {
+    use dissector_device::link::{Link, LinkTiming, SimTransport, Transport};
+    use dissector_device::sim::SimUnit;
+    use dissector_device::supervisor::{Device, SupervisorConfig};
+    let mut unit = SimUnit::numbered(seed);
+    if let Some(f) = fault {
+        unit.inject(f);
+    }
+    let t: Box<dyn Transport> = Box::new(SimTransport::new(unit));
+    let dev = Device::new(Link::new(t, LinkTiming::default()), Robot::default(), SupervisorConfig::default());
+    let cfg = ControlConfig {
+        tour_after_idle_us: None,
+        ..ControlConfig::default()
+    };
+    let mut c = Controller::new(dev, cfg, false);
+    c.set_calibration_source(dissector_console::calibration::CalibrationSource::Dir(dir.to_owned()));
+    let control = SteppedControl::new(c, 100_000);
+    let mut h = Harness::builder()
+        .with_size(egui::vec2(1280.0, 800.0))
+        .build_eframe(move |_cc| ConsoleApp::new(Box::new(control), Robot::default(), None));
+    h.state_mut().set_calibration_dir(dir.to_owned());
+    h.run_steps(3);
+    h
+}
+
+fn has_text(h: &Harness<'_, ConsoleApp>, text: &str) -> bool {
+    h.query_all_by_label_contains(text).next().is_some()
+}
+
+/// Frames until `text` shows (at most `frames`).
+fn until(h: &mut Harness<'_, ConsoleApp>, text: &str, frames: usize) -> bool {
+    for _ in 0..frames {
+        if has_text(h, text) {
+            return true;
+        }
+        h.run_steps(1);
+    }
+    has_text(h, text)
+}
+
+#[test]
+fn the_calibration_wizard_steps_through_its_screens_and_unlocks_teleoperation() {
+    let dir = std::env::temp_dir().join(format!("dissector-ui-cal-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut h = uncalibrated(9, &dir, None);
+    // no calibration: said, and the drives stay off
+    assert!(shows(&h, "NONE"), "the status strip says no calibration");
+    assert!(has_text(&h, "No usable calibration for unit SIM-0009"));
+    h.get_by_label("Enable drives").click();
+    h.run_steps(2);
+    assert!(has_text(&h, "Drives not enabled: no calibration"));
+    assert!(!h.state().snapshot().unwrap().device.enabled);
+    // the wizard: preparation, then Start
+    h.get_by_label("Calibration…").click();
+    // the window's first frame only sizes it
+    h.run_steps(4);
+    assert!(shows(&h, "Ready") && has_text(&h, "Park the unit as shipped"));
+    h.get_by_label("Start").click();
+    assert!(until(&mut h, "Encoders: running", 50), "the encoder step runs");
+    assert!(until(&mut h, "Hall origins: running", 400), "then the hall sweeps");
+    assert!(until(&mut h, "Hall sensor of the proximal translation", 50), "with the sweep plotted live");
+    assert!(until(&mut h, "Bending and rotation zero: your turn", 800), "then the operator's turn");
+    assert!(has_text(&h, "Straighten the proximal segment"));
+    // jogs, shown, then confirm each segment
+    h.get_by_label("Turn +1°").click();
+    h.run_steps(3);
+    h.get_by_label("Bend +0.01 mm").click();
+    h.run_steps(3);
+    assert!(has_text(&h, "turned +1.00°, bent +0.010 mm"), "the jogs are counted");
+    h.get_by_label("Confirm: straight and on the mark").click();
+    assert!(until(&mut h, "Straighten the distal segment", 20));
+    h.get_by_label("Confirm: straight and on the mark").click();
+    assert!(until(&mut h, "Calibration complete", 200), "verification passes");
+    assert!(has_text(&h, "Pose \"straight, at the origins\""));
+    // save: the file, in force, teleoperation allowed
+    h.get_by_label("Save calibration").click();
+    h.run_steps(3);
+    let path = dir.join("SIM-0009.toml");
+    let text = std::fs::read_to_string(&path).expect("saved under the unit's serial");
+    let cal = dissector_core::calibration::CalibrationFile::from_toml_str("saved", &text).unwrap();
+    assert_eq!(cal.unit_serial, "SIM-0009");
+    assert!(has_text(&h, "in force now"));
+    assert!(shows(&h, "ok"), "the status strip says calibrated");
+    h.get_by_label("Close").click();
+    h.run_steps(2);
+    assert!(h.state().snapshot().unwrap().wizard.is_none());
+    h.get_by_label("Enable drives").click();
+    h.run_steps(3);
+    assert!(h.state().snapshot().unwrap().device.enabled, "teleoperation allowed now");
+    // a console started again finds the file
+    drop(h);
+    let h = uncalibrated(9, &dir, None);
+    assert!(shows(&h, "ok") && has_text(&h, "Calibration of unit SIM-0009"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_failed_calibration_step_says_why_and_offers_retry_and_cancel() {
+    let dir = std::env::temp_dir().join(format!("dissector-ui-calfail-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut h = uncalibrated(4, &dir, Some(dissector_device::sim::UnitFault::WeakMagnet(2)));
+    h.get_by_label("Calibration…").click();
+    // the window's first frame only sizes it
+    h.run_steps(4);
+    h.get_by_label("Start").click();
+    assert!(until(&mut h, "Encoders: failed", 50));
+    assert!(has_text(&h, "proximal lead magnetic encoder's field is too weak"));
+    h.get_by_label("Retry").click();
+    assert!(until(&mut h, "Encoders: failed", 50), "the fault is still there");
+    h.get_by_label("Cancel").click();
+    h.run_steps(2);
+    assert!(shows(&h, "Cancelled"));
+    assert!(!h.state().snapshot().unwrap().device.enabled, "drives off");
+    assert!(!dir.join("SIM-0004.toml").exists(), "nothing saved");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -12,7 +12,7 @@ use dissector_core::Robot;
 use dissector_core::calibration::CalibrationFile;
 use dissector_device::calibration::{Action, Status, Wizard, WizardConfig, simulated_operator};
 use dissector_device::link::{Link, LinkTiming, SimTransport};
-use dissector_device::sim::{SimConfig, SimUnit, UnitFault};
+use dissector_device::sim::{SimUnit, UnitFault};
 use dissector_device::supervisor::{Device, SupervisorConfig};
 use serde_json::json;
 use std::io::Write;
@@ -165,14 +165,8 @@ pub fn run(args: CalibrateArgs) -> ExitCode {
         }
     };
     let robot = Robot::default();
-    let serial = format!("SIM-{:04}", args.seed % 10_000);
-    let mut unit = SimUnit::new(
-        SimConfig {
-            serial: serial.clone(),
-            ..SimConfig::default()
-        },
-        args.seed,
-    );
+    let mut unit = SimUnit::numbered(args.seed);
+    let serial = unit.config().serial.clone();
     if let Some(f) = fault {
         unit.inject(f);
     }

@@ -108,6 +108,26 @@ pub enum Intent {
     Keys(InputSample),
     /// The scripted demo tour on or off.
     Tour(bool),
+    /// The calibration wizard.
+    Calibration(CalibrationIntent),
+}
+
+/// What the screen asks of the calibration wizard.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CalibrationIntent {
+    /// Open the wizard (drives off, teleoperation paused); the time stamps
+    /// the calibration it makes (UTC, RFC 3339).
+    Open { created_utc: String },
+    /// An operator action inside it.
+    Act(dissector_device::calibration::Action),
+    /// Close it (a running step is cancelled first).
+    Close,
+    /// Use this calibration from now on (saved by the screen); `from` says
+    /// where it was saved.
+    Use {
+        calibration: Box<dissector_core::calibration::CalibrationFile>,
+        from: String,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -182,6 +202,10 @@ pub struct Snapshot {
     pub clot_distance_mm: Option<f64>,
     /// A recorded session replayed: nothing reaches a unit.
     pub replay: bool,
+    /// The calibration in force.
+    pub calibration: crate::calibration::CalibrationState,
+    /// The calibration wizard, while it is open.
+    pub wizard: Option<Arc<dissector_device::calibration::WizardView>>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -298,6 +322,11 @@ pub struct Controller {
     last_env_us: u64,
     /// Where the session is recorded, if it is.
     recorder: Option<crate::record::RecordSink>,
+    /// The robot as described, before any calibration.
+    base_robot: Robot,
+    calibration_source: crate::calibration::CalibrationSource,
+    calibration: crate::calibration::CalibrationState,
+    wizard: Option<dissector_device::calibration::Wizard>,
     last_recorded_input_us: Option<u64>,
     last_stats_record_us: u64,
 }
@@ -336,6 +365,7 @@ impl Controller {
                 ..IkOptions::from(robot.ik)
             },
         );
+        let base = robot.clone();
         let mut c = Self {
             cfg,
             device,
@@ -384,11 +414,114 @@ impl Controller {
             clot_distance_mm: None,
             last_env_us: 0,
             recorder: None,
+            base_robot: Robot::default(),
+            calibration_source: if auto_enable {
+                crate::calibration::CalibrationSource::BuiltIn
+            } else {
+                crate::calibration::CalibrationSource::Dir("calibration".into())
+            },
+            calibration: crate::calibration::CalibrationState::Waiting,
+            wizard: None,
             last_recorded_input_us: None,
             last_stats_record_us: 0,
         };
+        c.base_robot = base;
         c.say(0, Severity::Info, format!("Console started on {}.", c.device.link().describe()));
         c
+    }
+
+    /// Where the unit's calibration comes from (by default: built in for
+    /// demo mode, else `calibration/<serial>.toml`). Taken when the unit
+    /// first answers; until a valid one for it is in force the drives stay
+    /// off.
+    pub fn set_calibration_source(&mut self, source: crate::calibration::CalibrationSource) {
+        self.calibration_source = source;
+    }
+
+    fn calibrated(&self) -> bool {
+        matches!(self.calibration, crate::calibration::CalibrationState::Loaded { .. })
+    }
+
+    /// Takes the unit's calibration the first time it answers.
+    fn load_calibration(&mut self, now_us: u64, unit: &dissector_device::link::UnitInfo) {
+        use crate::calibration::{CalibrationSource, CalibrationState};
+        let fw = format!("{}.{}.{}", unit.firmware[0], unit.firmware[1], unit.firmware[2]);
+        let got = match &self.calibration_source {
+            CalibrationSource::BuiltIn => Ok((
+                dissector_core::calibration::CalibrationFile::identity(&self.base_robot, &unit.serial, &fw, unit.protocol_version),
+                "built in (simulated unit)".to_owned(),
+            )),
+            CalibrationSource::Dir(dir) => {
+                let path = crate::calibration::path_for(dir, &unit.serial);
+                crate::calibration::load(&path, &unit.serial).map(|c| (c, path.display().to_string()))
+            }
+        };
+        match got {
+            Ok((c, from)) => self.use_calibration(now_us, c, from),
+            Err(why) => {
+                self.say(
+                    now_us,
+                    Severity::Warning,
+                    format!(
+                        "No usable calibration for unit {}: {why}. Drives stay off: run the calibration wizard (Calibration…).",
+                        unit.serial
+                    ),
+                );
+                self.calibration = CalibrationState::Missing(why);
+            }
+        }
+    }
+
+    fn use_calibration(&mut self, now_us: u64, c: dissector_core::calibration::CalibrationFile, from: String) {
+        if let Some(u) = self.device.link().unit()
+            && let Err(e) = c.check_unit(&from, &u.serial)
+        {
+            self.say(now_us, Severity::Error, format!("Calibration refused: {e}."));
+            return;
+        }
+        let robot = c.apply(&self.base_robot);
+        self.device.set_robot(robot.clone());
+        self.robot = robot;
+        self.say(
+            now_us,
+            Severity::Info,
+            format!("Calibration of unit {} ({}) in force, from {from}.", c.unit_serial, c.created_utc),
+        );
+        self.calibration = crate::calibration::CalibrationState::Loaded {
+            serial: c.unit_serial.clone(),
+            created_utc: c.created_utc.clone(),
+            simulated: c.simulated,
+            from,
+        };
+    }
+
+    fn calibration_intent(&mut self, now_us: u64, i: CalibrationIntent) {
+        use dissector_device::calibration::{Action, Wizard, WizardConfig};
+        match i {
+            CalibrationIntent::Open { created_utc } => {
+                if self.wizard.is_none() {
+                    self.device.disable();
+                    self.tour = None;
+                    self.wizard = Some(Wizard::new(WizardConfig::default(), self.base_robot.clone(), created_utc));
+                    self.say(now_us, Severity::Info, "Calibration wizard opened: teleoperation paused.".into());
+                }
+            }
+            CalibrationIntent::Act(a) => {
+                if let Some(w) = &mut self.wizard {
+                    w.act(a);
+                }
+            }
+            CalibrationIntent::Close => {
+                if let Some(mut w) = self.wizard.take() {
+                    if w.active() {
+                        w.act(Action::Cancel);
+                    }
+                    self.device.disable();
+                    self.say(now_us, Severity::Info, "Calibration wizard closed.".into());
+                }
+            }
+            CalibrationIntent::Use { calibration, from } => self.use_calibration(now_us, *calibration, from),
+        }
     }
 
     fn say(&mut self, t_us: u64, severity: Severity, text: String) {
@@ -592,8 +725,25 @@ impl Controller {
                 self.seen_faults = 0;
                 self.say(now_us, Severity::Info, "Reset: faults cleared, drives off.".into());
             }
+            Intent::Calibration(c) => self.calibration_intent(now_us, c),
             Intent::Enable => {
-                if self.wrong_unit {
+                if self.wizard.is_some() {
+                    self.say(
+                        now_us,
+                        Severity::Warning,
+                        "Drives not enabled for teleoperation while the calibration wizard is open.".into(),
+                    );
+                } else if !self.calibrated() {
+                    let why = match &self.calibration {
+                        crate::calibration::CalibrationState::Missing(why) => why.clone(),
+                        _ => "the unit has not answered yet".into(),
+                    };
+                    self.say(
+                        now_us,
+                        Severity::Warning,
+                        format!("Drives not enabled: no calibration for this unit is in force ({why}). Run the calibration wizard."),
+                    );
+                } else if self.wrong_unit {
                     self.say(
                         now_us,
                         Severity::Error,
@@ -673,6 +823,7 @@ impl Controller {
             && let Some(idle) = self.cfg.tour_after_idle_us
             && now_us.saturating_sub(self.last_input_us) >= idle
             && self.device.is_enabled()
+            && self.wizard.is_none()
         {
             self.tour = Some(Tour::new(now_us));
             self.mode = Mode::Tip;
@@ -694,8 +845,20 @@ impl Controller {
             _ => None,
         };
         let device_began = std::time::Instant::now();
-        let d = self.device.tick(now_us, goal.as_ref());
+        // the wizard drives the unit while it is open; teleoperation waits
+        let d = if let Some(w) = &mut self.wizard {
+            w.tick(now_us, &mut self.device);
+            self.device.snapshot()
+        } else {
+            self.device.tick(now_us, goal.as_ref())
+        };
         self.last_device_us = device_began.elapsed().as_secs_f64() * 1e6;
+        if self.calibration == crate::calibration::CalibrationState::Waiting
+            && let Some(unit) = &d.unit
+        {
+            let unit = unit.clone();
+            self.load_calibration(now_us, &unit);
+        }
         // the unit must be the configured one
         if let (Some(want), Some(unit)) = (&self.expected_serial, &d.unit)
             && &unit.serial != want
@@ -717,6 +880,8 @@ impl Controller {
             self.device.disable();
         }
         if self.auto_enable
+            && self.wizard.is_none()
+            && self.calibrated()
             && !self.wrong_unit
             && !d.enabled
             && d.faults.is_empty()
@@ -805,6 +970,8 @@ impl Controller {
             clearance: self.clearance,
             clot_distance_mm: self.clot_distance_mm,
             replay: false,
+            calibration: self.calibration.clone(),
+            wizard: self.wizard.as_ref().map(|w| Arc::new(w.view())),
         }
     }
 

@@ -47,6 +47,7 @@ pub struct ConsoleApp {
     phantom_mesh: Vec<scene::Vertex>,
     show_phantom: bool,
     validation: crate::validation_view::ValidationPanel,
+    calibration: crate::calibration_view::CalibrationWindow,
     fov_rad: f64,
     /// Resolution of the 3D view's image relative to the screen.
     view_scale: f32,
@@ -108,6 +109,7 @@ impl ConsoleApp {
             phantom_mesh: phantom_scene.backdrop,
             show_phantom: demo,
             validation: crate::validation_view::ValidationPanel::new(),
+            calibration: crate::calibration_view::CalibrationWindow::new("calibration".into()),
             fov_rad,
             view_scale,
         }
@@ -280,6 +282,16 @@ fn status_strip(ui: &mut egui::Ui, s: &Snapshot) {
             (_, None, _) => ("idle", GREY),
         };
         chip(ui, "IK", ik, ic);
+        if !s.replay {
+            use crate::calibration::CalibrationState as C;
+            let (cal, cc) = match &s.calibration {
+                C::Waiting => ("-", GREY),
+                C::Loaded { simulated: true, .. } => ("built in", GREY),
+                C::Loaded { .. } => ("ok", GREEN),
+                C::Missing(_) => ("NONE", RED),
+            };
+            chip(ui, "CALIBRATION", cal, cc);
+        }
         if !s.device.faults.is_empty() {
             chip(ui, "FAULT", &s.device.faults[0].to_string(), RED);
         }
@@ -517,6 +529,9 @@ impl ConsoleApp {
             ui.allocate_rect(all, egui::Sense::hover());
         });
         self.validation.window(ui.ctx());
+        if let Some(w) = &s.wizard {
+            self.calibration.show(ui.ctx(), self.control.as_ref(), w);
+        }
         // Live state: the next frame soon, but at most ~60 a second. A
         // software rasteriser's swapchain that is outrun stalls for hundreds
         // of milliseconds waiting for the X server to release an image.
@@ -527,6 +542,11 @@ impl ConsoleApp {
 }
 
 impl ConsoleApp {
+    /// Where the calibration wizard saves (`<dir>/<serial>.toml`).
+    pub fn set_calibration_dir(&mut self, dir: std::path::PathBuf) {
+        self.calibration.dir = dir;
+    }
+
     fn controls(&mut self, ui: &mut egui::Ui, s: &Snapshot) {
         if let Some(r) = self.control.replay() {
             ui.heading("Replay");
@@ -646,6 +666,9 @@ impl ConsoleApp {
             }
             if ui.button("Disable drives").clicked() {
                 self.control.send(Intent::Disable);
+            }
+            if s.wizard.is_none() && ui.button("Calibration…").clicked() {
+                self.calibration.open(self.control.as_ref());
             }
         });
         let hold = ui.add(
@@ -790,6 +813,14 @@ pub fn run(opts: Options) -> ExitCode {
     };
     let mut controller = Controller::new(device, cfg, demo);
     controller.expect_unit(opts.device.unit_serial.clone());
+    // the simulated unit of demo mode ships its calibration; a real one's
+    // is the wizard's file
+    let calibration_dir = opts.device.calibration_dir.clone();
+    controller.set_calibration_source(if demo {
+        crate::calibration::CalibrationSource::BuiltIn
+    } else {
+        crate::calibration::CalibrationSource::Dir(calibration_dir.clone())
+    });
     // the simulated tube moves in the phantom; a real one in a patient
     controller.set_phantom(demo.then(|| opts.device.video.phantom.clone()));
     // Every session is recorded; a recording that cannot start is said, and
@@ -866,6 +897,7 @@ pub fn run(opts: Options) -> ExitCode {
         native,
         Box::new(move |cc| {
             let mut app = ConsoleApp::with_video(Box::new(handle), robot, cc.wgpu_render_state.as_ref(), video, demo, clock);
+            app.set_calibration_dir(calibration_dir);
             if frame_stats {
                 app.log_frame_stats();
             }

@@ -3,6 +3,7 @@
 //! binary `dissector-console` (main.rs) only parses arguments.
 
 pub mod calibration;
+pub mod calibration_view;
 pub mod config;
 pub mod control;
 pub mod demo;

@@ -162,6 +162,8 @@ impl Recording {
             clearance: None,
             clot_distance_mm: None,
             replay: true,
+            calibration: crate::calibration::CalibrationState::Waiting,
+            wizard: None,
         }
     }
 }

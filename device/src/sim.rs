@@ -187,6 +187,19 @@ impl SimUnit {
         )
     }
 
+    /// A unit with hidden offsets from `seed` and the serial `SIM-<seed>`
+    /// (four digits): one of a numbered batch, each needing calibration.
+    #[must_use]
+    pub fn numbered(seed: u64) -> Self {
+        Self::new(
+            SimConfig {
+                serial: format!("SIM-{:04}", seed % 10_000),
+                ..SimConfig::default()
+            },
+            seed,
+        )
+    }
+
     /// A unit whose motors power up at the joints' true zero and whose hall
     /// origins sit there too: the unit demo mode ships a calibration for.
     #[must_use]

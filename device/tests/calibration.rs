@@ -7,7 +7,7 @@ use dissector_core::Robot;
 use dissector_core::calibration::CalibrationFile;
 use dissector_device::calibration::{Action, Status, StepId, Wizard, WizardConfig, simulated_operator};
 use dissector_device::link::{Link, LinkTiming, SimTransport};
-use dissector_device::sim::{SimConfig, SimUnit, UnitFault};
+use dissector_device::sim::{SimUnit, UnitFault};
 use dissector_device::supervisor::{Device, SupervisorConfig};
 
 struct Run {
@@ -21,13 +21,7 @@ struct Run {
 
 impl Run {
     fn new(seed: u64, fault: Option<UnitFault>) -> Self {
-        let mut unit = SimUnit::new(
-            SimConfig {
-                serial: format!("SIM-{seed:04}"),
-                ..SimConfig::default()
-            },
-            seed,
-        );
+        let mut unit = SimUnit::numbered(seed);
         if let Some(f) = fault {
             unit.inject(f);
         }

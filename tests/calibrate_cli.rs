@@ -23,7 +23,12 @@ fn calibrate(seed: u64, out: &std::path::Path) -> serde_json::Value {
         .arg(out)
         .output()
         .unwrap();
-    assert!(o.status.success(), "{}\n{}", String::from_utf8_lossy(&o.stderr), String::from_utf8_lossy(&o.stdout));
+    assert!(
+        o.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stderr),
+        String::from_utf8_lossy(&o.stdout)
+    );
     serde_json::from_slice(&o.stdout).unwrap()
 }
 
@@ -47,7 +52,10 @@ fn headless_calibration_reports_recovered_beside_true_offsets() {
     assert_eq!(r["steps_passed"].as_array().unwrap().len(), 5);
     let file = CalibrationFile::from_toml_str("out", &std::fs::read_to_string(&out).unwrap()).unwrap();
     assert_eq!(file.unit_serial, "SIM-0011");
-    assert_eq!(file.motors[2].zero_offset_counts, motors[2]["recovered_zero_counts"].as_f64().unwrap());
+    assert_eq!(
+        file.motors[2].zero_offset_counts,
+        motors[2]["recovered_zero_counts"].as_f64().unwrap()
+    );
     // an injected fault: exit 1, the step and the reason in the JSON
     let o = Command::new(bin())
         .args(["calibrate", "--sim", "--seed", "11", "--fault", "hall-missing:1"])
@@ -56,7 +64,13 @@ fn headless_calibration_reports_recovered_beside_true_offsets() {
     assert_eq!(o.status.code(), Some(1));
     let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(r["failed"]["step"], "Hall origins", "{r}");
-    assert!(r["failed"]["reason"].as_str().unwrap().contains("distal translation hall sensor shows no field"), "{r}");
+    assert!(
+        r["failed"]["reason"]
+            .as_str()
+            .unwrap()
+            .contains("distal translation hall sensor shows no field"),
+        "{r}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

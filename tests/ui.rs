@@ -376,8 +376,14 @@ fn the_calibration_wizard_steps_through_its_screens_and_unlocks_teleoperation() 
     h.get_by_label("Start").click();
     assert!(until(&mut h, "Encoders: running", 50), "the encoder step runs");
     assert!(until(&mut h, "Hall origins: running", 400), "then the hall sweeps");
-    assert!(until(&mut h, "Hall sensor of the proximal translation", 50), "with the sweep plotted live");
-    assert!(until(&mut h, "Bending and rotation zero: your turn", 800), "then the operator's turn");
+    assert!(
+        until(&mut h, "Hall sensor of the proximal translation", 50),
+        "with the sweep plotted live"
+    );
+    assert!(
+        until(&mut h, "Bending and rotation zero: your turn", 800),
+        "then the operator's turn"
+    );
     assert!(has_text(&h, "Straighten the proximal segment"));
     // jogs, shown, then confirm each segment
     h.get_by_label("Turn +1°").click();

@@ -50,7 +50,13 @@ pub enum CalibrationState {
 pub fn path_for(dir: &Path, serial: &str) -> PathBuf {
     let safe: String = serial
         .chars()
-        .map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' })
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
         .collect();
     dir.join(format!("{safe}.toml"))
 }
@@ -82,7 +88,9 @@ pub fn load(path: &Path, serial: &str) -> Result<CalibrationFile, String> {
 pub fn save_atomic(path: &Path, text: &str, stall: Option<Duration>) -> std::io::Result<()> {
     let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir)?;
-    let name = path.file_name().map_or_else(|| "calibration".into(), |n| n.to_string_lossy().to_string());
+    let name = path
+        .file_name()
+        .map_or_else(|| "calibration".into(), |n| n.to_string_lossy().to_string());
     let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
     let result = (|| {
         let mut f = std::fs::File::create(&tmp)?;
@@ -137,7 +145,13 @@ pub struct CalibrateArgs {
 fn parse_fault(s: &str) -> Result<UnitFault, String> {
     let (kind, n) = s.split_once(':').ok_or_else(|| format!("--fault {s:?}: expected KIND:NUMBER"))?;
     let n: usize = n.parse().map_err(|_| format!("--fault {s:?}: {n:?} is not a number"))?;
-    let motor = |n: usize| if n < 6 { Ok(n) } else { Err(format!("--fault {s:?}: motor {n} (0 ... 5)")) };
+    let motor = |n: usize| {
+        if n < 6 {
+            Ok(n)
+        } else {
+            Err(format!("--fault {s:?}: motor {n} (0 ... 5)"))
+        }
+    };
     match kind {
         "hall-missing" if n < 2 => Ok(UnitFault::HallMissing(n)),
         "hall-missing" => Err(format!("--fault {s:?}: axis {n} (0 or 1)")),
@@ -242,17 +256,18 @@ pub fn run(args: CalibrateArgs) -> ExitCode {
             doc["motors"] = json!(motors);
             doc["translation_origin_error_mm"] = json!(origin_mm);
             doc["rotation_zero_error_deg"] = json!(rotation_deg);
-            doc["hall"] = json!(cal
-                .hall
-                .iter()
-                .map(|h| json!({
-                    "axis": h.axis,
-                    "peaks_mm": h.peaks_mm,
-                    "hysteresis_mm": h.hysteresis_mm,
-                    "repeatability_mm": h.repeatability_mm,
-                    "amplitude": h.amplitude,
-                }))
-                .collect::<Vec<_>>());
+            doc["hall"] = json!(
+                cal.hall
+                    .iter()
+                    .map(|h| json!({
+                        "axis": h.axis,
+                        "peaks_mm": h.peaks_mm,
+                        "hysteresis_mm": h.hysteresis_mm,
+                        "repeatability_mm": h.repeatability_mm,
+                        "amplitude": h.amplitude,
+                    }))
+                    .collect::<Vec<_>>()
+            );
             if let Some(path) = &args.out {
                 let stall = args.stall_save_ms.map(Duration::from_millis);
                 match save_atomic(path, &cal.to_toml(), stall) {

@@ -41,8 +41,16 @@ impl CalibrationWindow {
         let act = |a: Action| {
             control.send(Intent::Calibration(CalibrationIntent::Act(a)));
         };
+        // over the 3D view, clear of the endoscope (the alignment is judged
+        // there) and of the e-stop
         egui::Window::new("Calibration wizard")
-            .default_size([600.0, 560.0])
+            .default_pos(egui::pos2(ctx.content_rect().width() * 0.42, 110.0))
+            .default_width(340.0)
+            .max_width(360.0)
+            .constrain_to({
+                let r = ctx.content_rect();
+                egui::Rect::from_min_max(r.min, egui::pos2(r.right() - 370.0, r.bottom()))
+            })
             .collapsible(false)
             .show(ctx, |ui| {
                 // the steps, and where the wizard is
@@ -111,30 +119,25 @@ impl CalibrationWindow {
                         "{} segment: turned {turned:+.2}°, bent {bent:+.3} mm since this step began",
                         if segment == 0 { "Proximal" } else { "Distal" }
                     ));
-                    ui.horizontal(|ui| {
-                        ui.label("Turn");
+                    ui.horizontal_wrapped(|ui| {
                         for d in [-1.0, -0.1, 0.1, 1.0] {
                             if ui.button(format!("Turn {d:+}°")).clicked() {
                                 act(Action::Turn(d));
                             }
                         }
                     });
-                    ui.horizontal(|ui| {
-                        ui.label("Bend");
+                    ui.horizontal_wrapped(|ui| {
                         for d in [-0.05, -0.01, 0.01, 0.05] {
                             if ui.button(format!("Bend {d:+} mm")).clicked() {
                                 act(Action::Bend(d));
                             }
                         }
                     });
-                    if ui
-                        .button(RichText::new("Confirm: straight and on the mark").strong())
-                        .clicked()
-                    {
+                    if ui.button(RichText::new("Confirm: straight and on the mark").strong()).clicked() {
                         act(Action::Confirm);
                     }
                 }
-                if !view.hall_trace.is_empty() {
+                if !view.hall_trace.is_empty() && view.step == StepId::Hall {
                     ui.separator();
                     let axis = if view.hall_axis == Some(1) { "distal" } else { "proximal" };
                     ui.label(format!("Hall sensor of the {axis} translation against position"));
@@ -143,6 +146,8 @@ impl CalibrationWindow {
                         .x_axis_label("mm from where the axis stood")
                         .y_axis_label("hall ADC")
                         .allow_scroll(false)
+                        .include_y(view.hall_trace.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min) - 20.0)
+                        .include_y(view.hall_trace.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min) + 1000.0)
                         .show(ui, |p| {
                             let pts: egui_plot::PlotPoints = view.hall_trace.iter().copied().collect();
                             p.line(egui_plot::Line::new("hall", pts).color(AMBER));
@@ -150,12 +155,16 @@ impl CalibrationWindow {
                 }
                 if !view.results.is_empty() {
                     ui.separator();
-                    ui.label(RichText::new("Results").strong());
-                    egui::ScrollArea::vertical().max_height(160.0).stick_to_bottom(true).show(ui, |ui| {
-                        for line in view.results.iter() {
-                            ui.label(RichText::new(line).size(12.0));
-                        }
-                    });
+                    // folded while the operator aligns: the window stays small
+                    egui::CollapsingHeader::new(format!("Results ({})", view.results.len()))
+                        .open(Some(view.aligning.is_none()))
+                        .show(ui, |ui| {
+                            egui::ScrollArea::vertical().max_height(160.0).stick_to_bottom(true).show(ui, |ui| {
+                                for line in view.results.iter() {
+                                    ui.label(RichText::new(line).size(12.0));
+                                }
+                            });
+                        });
                 }
                 match &self.saved {
                     Some(Ok(p)) => {

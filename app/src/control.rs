@@ -327,6 +327,10 @@ pub struct Controller {
     calibration_source: crate::calibration::CalibrationSource,
     calibration: crate::calibration::CalibrationState,
     wizard: Option<dissector_device::calibration::Wizard>,
+    /// Before the wizard opens on a calibrated unit with drives on: the
+    /// tube is straightened and brought to its origins first (the wizard
+    /// starts from the parked pose); the stamp for the wizard.
+    parking: Option<String>,
     last_recorded_input_us: Option<u64>,
     last_stats_record_us: u64,
 }
@@ -422,6 +426,7 @@ impl Controller {
             },
             calibration: crate::calibration::CalibrationState::Waiting,
             wizard: None,
+            parking: None,
             last_recorded_input_us: None,
             last_stats_record_us: 0,
         };
@@ -482,11 +487,15 @@ impl Controller {
         let robot = c.apply(&self.base_robot);
         self.device.set_robot(robot.clone());
         self.robot = robot;
-        self.say(
-            now_us,
-            Severity::Info,
-            format!("Calibration of unit {} ({}) in force, from {from}.", c.unit_serial, c.created_utc),
-        );
+        let text = if c.simulated {
+            format!("Unit {}: the simulated unit's built-in calibration is in force.", c.unit_serial)
+        } else {
+            format!(
+                "Calibration of unit {} made {} in force, from {from}.",
+                c.unit_serial, c.created_utc
+            )
+        };
+        self.say(now_us, Severity::Info, text);
         self.calibration = crate::calibration::CalibrationState::Loaded {
             serial: c.unit_serial.clone(),
             created_utc: c.created_utc.clone(),
@@ -495,15 +504,30 @@ impl Controller {
         };
     }
 
+    fn open_wizard(&mut self, now_us: u64, created_utc: String) {
+        use dissector_device::calibration::{Wizard, WizardConfig};
+        self.parking = None;
+        self.device.disable();
+        self.wizard = Some(Wizard::new(WizardConfig::default(), self.base_robot.clone(), created_utc));
+        self.say(now_us, Severity::Info, "Calibration wizard opened: teleoperation paused.".into());
+    }
+
     fn calibration_intent(&mut self, now_us: u64, i: CalibrationIntent) {
-        use dissector_device::calibration::{Action, Wizard, WizardConfig};
+        use dissector_device::calibration::Action;
         match i {
             CalibrationIntent::Open { created_utc } => {
-                if self.wizard.is_none() {
-                    self.device.disable();
-                    self.tour = None;
-                    self.wizard = Some(Wizard::new(WizardConfig::default(), self.base_robot.clone(), created_utc));
-                    self.say(now_us, Severity::Info, "Calibration wizard opened: teleoperation paused.".into());
+                self.tour = None;
+                self.tour_enabled = false;
+                let opening = self.wizard.is_some() || self.parking.is_some();
+                if !opening && self.calibrated() && self.device.is_enabled() {
+                    self.parking = Some(created_utc);
+                    self.say(
+                        now_us,
+                        Severity::Info,
+                        "Calibration: straightening the tube and bringing it to its origins first.".into(),
+                    );
+                } else if !opening {
+                    self.open_wizard(now_us, created_utc);
                 }
             }
             CalibrationIntent::Act(a) => {
@@ -512,6 +536,7 @@ impl Controller {
                 }
             }
             CalibrationIntent::Close => {
+                self.parking = None;
                 if let Some(mut w) = self.wizard.take() {
                     if w.active() {
                         w.act(Action::Cancel);
@@ -837,6 +862,7 @@ impl Controller {
 
         let base = self.device.joints();
         let goal = match (base, input, &self.tour) {
+            _ if self.parking.is_some() => Some(Joints::default()),
             (Some(base), Some(inp), _) => Some(self.map_input(&inp, &base, dt_s)),
             (Some(base), None, Some(tour)) => {
                 let p = tour.target(now_us);
@@ -853,6 +879,13 @@ impl Controller {
             self.device.tick(now_us, goal.as_ref())
         };
         self.last_device_us = device_began.elapsed().as_secs_f64() * 1e6;
+        if self.parking.is_some() {
+            let parked = d.measured.is_some_and(|m| m.to_vector().amax() < 0.02);
+            if parked || !d.enabled {
+                let stamp = self.parking.take().unwrap_or_default();
+                self.open_wizard(now_us, stamp);
+            }
+        }
         if self.calibration == crate::calibration::CalibrationState::Waiting
             && let Some(unit) = &d.unit
         {
@@ -951,7 +984,11 @@ impl Controller {
             ),
             tour: self.tour.is_some(),
             device: d,
-            ik_status: if self.mode == Mode::Tip { self.ik_status } else { None },
+            ik_status: if self.mode == Mode::Tip && self.wizard.is_none() {
+                self.ik_status
+            } else {
+                None
+            },
             out_of_reach: self.out_of_reach,
             singular,
             target_in_base: if self.mode == Mode::Tip { self.target } else { None },
@@ -1354,6 +1391,94 @@ mod tests {
             c.set_external_input(Some(stick(*t, x, y)));
             c.tick(*t);
         }
+    }
+
+    #[test]
+    fn the_wizard_opens_on_a_parked_tube_and_teleoperation_waits_for_it() {
+        let (mut c, mut t) = ready();
+        run(&mut c, &mut t, 1500, 0.8, 0.3); // bend the distal segment
+        let bent = c.snapshot(t).device.measured.unwrap();
+        assert!(bent.d_d_mm > 0.3, "{bent:?}");
+        c.handle(
+            t,
+            Intent::Calibration(CalibrationIntent::Open {
+                created_utc: "2026-12-13T00:00:00Z".into(),
+            }),
+        );
+        // the stick is ignored meanwhile: the tube goes straight, to its origins
+        run(&mut c, &mut t, 4000, 0.8, 0.3);
+        let s = c.snapshot(t);
+        assert!(s.wizard.is_some(), "the wizard is open");
+        assert!(!s.device.enabled, "drives off until the wizard's Start");
+        let m = s.device.measured.unwrap();
+        assert!(m.to_vector().amax() < 0.03, "parked: {m:?}");
+        // no teleoperation while it is open
+        c.handle(t, Intent::Enable);
+        assert!(!c.snapshot(t).device.enabled);
+        assert!(
+            c.snapshot(t)
+                .log
+                .iter()
+                .any(|l| l.text.contains("while the calibration wizard is open"))
+        );
+        c.handle(t, Intent::Calibration(CalibrationIntent::Close));
+        c.handle(t, Intent::Enable);
+        run(&mut c, &mut t, 20, 0.0, 0.0);
+        assert!(c.snapshot(t).device.enabled, "teleoperation again once it is closed");
+    }
+
+    #[test]
+    fn a_unit_without_calibration_keeps_its_drives_off_and_another_units_file_is_refused() {
+        let cfg = ControlConfig {
+            tour_after_idle_us: None,
+            ..ControlConfig::default()
+        };
+        let dir = std::env::temp_dir().join(format!("dissector-ctl-cal-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        // SIM-DEMO's folder holds only another unit's file, under its name
+        let other = dissector_core::calibration::CalibrationFile::identity(&Robot::default(), "DSX-0001", "1.0.0", 1);
+        std::fs::write(dir.join("SIM-DEMO.toml"), other.to_toml()).unwrap();
+        let mut c = Controller::new(demo_device(Robot::default(), 5), cfg, true);
+        c.set_calibration_source(crate::calibration::CalibrationSource::Dir(dir.clone()));
+        let mut t = 0;
+        for _ in 0..300 {
+            t += 1000;
+            c.tick(t);
+        }
+        let s = c.snapshot(t);
+        assert!(!s.device.enabled, "no auto-enable without a calibration");
+        assert!(
+            matches!(&s.calibration, crate::calibration::CalibrationState::Missing(why) if why.contains("is the calibration of unit DSX-0001")),
+            "{:?}",
+            s.calibration
+        );
+        c.handle(t, Intent::Enable);
+        assert!(!c.snapshot(t).device.enabled);
+        // handed another unit's calibration: refused
+        c.handle(
+            t,
+            Intent::Calibration(CalibrationIntent::Use {
+                calibration: Box::new(other),
+                from: "x.toml".into(),
+            }),
+        );
+        assert!(c.snapshot(t).log.iter().any(|l| l.text.starts_with("Calibration refused")));
+        // its own: in force, and the drives may come on
+        let own = dissector_core::calibration::CalibrationFile::identity(&Robot::default(), "SIM-DEMO", "0.1.0", 1);
+        c.handle(
+            t,
+            Intent::Calibration(CalibrationIntent::Use {
+                calibration: Box::new(own),
+                from: "y.toml".into(),
+            }),
+        );
+        for _ in 0..20 {
+            t += 1000;
+            c.tick(t);
+        }
+        assert!(c.snapshot(t).device.enabled, "auto-enabled once calibrated");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

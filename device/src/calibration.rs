@@ -230,7 +230,7 @@ pub struct Wizard {
     motion: Motion,
     doing: String,
     expect: String,
-    results: Vec<String>,
+    results: Arc<Vec<String>>,
     /// Motor targets, motor counts (16384 a turn).
     targets: [f64; 6],
     speed_cps: [f64; 6],
@@ -281,7 +281,7 @@ impl Wizard {
             motion: Motion::Idle,
             doing: "Waiting for Start.".into(),
             expect: "Park the unit as shipped: both segments straight, the distal segment out of the proximal, the tip free in the air. Then press Start.".into(),
-            results: Vec::new(),
+            results: Arc::default(),
             targets: [0.0; 6],
             speed_cps: [0.0; 6],
             drive: false,
@@ -337,7 +337,7 @@ impl Wizard {
             passed: self.passed.clone(),
             doing: self.doing.clone(),
             expect: self.expect.clone(),
-            results: Arc::new(self.results.clone()),
+            results: self.results.clone(),
             hall_trace: self.hall_trace.clone(),
             hall_axis: self.hall_axis,
             aligning: (self.status == Status::Operator).then_some((self.item, self.aligned.0, self.aligned.1)),
@@ -550,8 +550,7 @@ impl Wizard {
             match snap.unit {
                 Some(u) if self.origin.is_some() => {
                     let fw = format!("{}.{}.{}", u.firmware[0], u.firmware[1], u.firmware[2]);
-                    self.results
-                        .push(format!("Unit {} · firmware {fw} · protocol {}", u.serial, u.protocol_version));
+                    Arc::make_mut(&mut self.results).push(format!("Unit {} · firmware {fw} · protocol {}", u.serial, u.protocol_version));
                     self.unit = Some((u.serial, fw, u.protocol_version));
                     self.pass();
                 }
@@ -707,8 +706,7 @@ impl Wizard {
                     }
                     self.magnitude[i] = mag;
                 }
-                self.results
-                    .push(format!("Magnets: field magnitudes {:?}, all within {lo} … {hi}", self.magnitude));
+                Arc::make_mut(&mut self.results).push(format!("Magnets: field magnitudes {:?}, all within {lo} … {hi}", self.magnitude));
                 self.drive = true;
                 self.doing = format!("Moving the {} motor a little each way.", Motor::ALL[0].name());
                 self.phase = 1;
@@ -767,7 +765,7 @@ impl Wizard {
                 let (dm, dg) = (got.motor[k] - b.motor[k], got.magnetic[k] - b.magnetic[k]);
                 let lost = (dm / g).abs() - dg.abs();
                 self.backlash_deg[k] = (lost.max(0.0)) / cpt * 360.0;
-                self.results.push(format!(
+                Arc::make_mut(&mut self.results).push(format!(
                     "{}: both encoders follow, ratio {:.3} (gear {g:.0}), backlash {:.3}° at the output",
                     Motor::ALL[k].name(),
                     self.ratio[k],
@@ -891,7 +889,7 @@ impl Wizard {
                 .sum::<f64>()
                 / 4.0;
             self.zero[lead] = Some(origin * self.g(lead));
-            self.results.push(format!(
+            Arc::make_mut(&mut self.results).push(format!(
                 "{name}: origin {:+.4} mm from where it stood, hysteresis {hysteresis:+.4} mm, repeatability {repeat:.4} mm, bump {amplitude:.0} counts",
                 mm(origin)
             ));
@@ -938,7 +936,7 @@ impl Wizard {
             for motor in [3 * s, 3 * s + 1] {
                 self.zero[motor] = Some(r.magnetic[motor] * self.g(motor));
             }
-            self.results.push(format!(
+            Arc::make_mut(&mut self.results).push(format!(
                 "{} segment: zero taken after turning {:+.2}° and bending {:+.3} mm",
                 capitalise(segment_name(s)),
                 self.aligned.0,
@@ -1019,8 +1017,7 @@ impl Wizard {
         let d = commanded.to_vector() - measured.to_vector();
         let mm = [0, 1, 3, 4].iter().map(|&i| d[i].abs()).fold(0.0, f64::max);
         let deg = [2, 5].iter().map(|&i| d[i].abs().to_degrees()).fold(0.0, f64::max);
-        self.results
-            .push(format!("Pose \"{name}\": encoders within {mm:.4} mm and {deg:.3}° of the command"));
+        Arc::make_mut(&mut self.results).push(format!("Pose \"{name}\": encoders within {mm:.4} mm and {deg:.3}° of the command"));
         self.verification.push(VerificationPose {
             name: name.to_owned(),
             commanded,

@@ -117,9 +117,10 @@ pub enum UnitState {
 /// Per-motor telemetry.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 pub struct MotorTelemetry {
-    /// Built-in encoder, counts tracked across turns.
+    /// Built-in encoder on the motor shaft, counts tracked across turns.
     pub motor_counts: i32,
-    /// Magnetic encoder, counts tracked across turns (16384 per turn).
+    /// Magnetic encoder on the gear output, counts tracked across turns
+    /// (16384 an output turn).
     pub magnetic_counts: i32,
     /// AS5048B raw 14-bit angle.
     pub magnetic_angle: u16,

@@ -171,3 +171,35 @@ fn a_lens_against_the_wall_is_a_red_out() {
     let img = render(&phantom, &pose, &s, Output::Image);
     assert!(img.chunks(4).all(|p| p[0] > 100 && p[0] > 2 * p[1]), "{:?}", &img[..8]);
 }
+
+/// Not a test: the cost of one simulated-endoscope frame on this adapter,
+/// along a path down the main branch (`cargo test --release --test
+/// endoscope -- --ignored --nocapture`). Speed is looked at, never asserted.
+#[test]
+#[ignore = "a benchmark: prints milliseconds per frame"]
+fn frame_time() {
+    let phantom = Phantom::default();
+    let s = EndoscopeSettings::default();
+    let (device, queue) = gpu();
+    let mut r = EndoscopeRenderer::new(&device);
+    let pose = |k: u32| {
+        let a = f64::from(k) * 0.05;
+        camera(
+            Point3::new(2.0 * a.cos(), 2.0 * a.sin(), 10.0 + f64::from(k % 100) * 0.2),
+            Vector3::new(0.3 * a.sin(), 0.3 * a.cos(), 1.0),
+            Vector3::x(),
+        )
+    };
+    for k in 0..20 {
+        r.render(&device, &queue, &phantom, &pose(k), &s, Output::Image);
+    }
+    let _ = device.poll(wgpu::PollType::wait_indefinitely());
+    let n = 200;
+    let t = std::time::Instant::now();
+    for k in 0..n {
+        r.render(&device, &queue, &phantom, &pose(k), &s, Output::Image);
+        let _ = device.poll(wgpu::PollType::wait_indefinitely());
+    }
+    let ms = t.elapsed().as_secs_f64() * 1e3 / f64::from(n);
+    eprintln!("simulated endoscope {}x{}: {ms:.2} ms a frame", s.width_px, s.height_px);
+}

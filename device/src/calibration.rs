@@ -513,7 +513,14 @@ impl Wizard {
             max_velocity_cps: self.speed_cps[i].clamp(1.0, 2.0e9) as u32,
         });
         if std::mem::take(&mut self.reset_pending) {
-            dev.reset();
+            // an e-stop is released by the operator's Reset, never by a Retry
+            if dev.is_estopped() {
+                if self.active() {
+                    self.fail("The e-stop is latched: press Reset when it is safe, then Retry.".into());
+                }
+            } else {
+                dev.reset();
+            }
         }
         let want = self.drive && self.active();
         if want && !dev.is_enabled() && dev.snapshot().faults.is_empty() && self.origin.is_some() {

@@ -175,3 +175,42 @@ fn each_injected_fault_fails_its_step_with_its_reason() {
         assert!(run.wizard.calibration().is_none());
     }
 }
+
+#[test]
+fn an_estop_fails_the_step_and_only_the_operators_reset_releases_it() {
+    let mut run = Run::new(3, None);
+    // into the hall sweeps
+    for _ in 0..200_000 {
+        run.now_us += 1000;
+        run.wizard.tick(run.now_us, &mut run.dev);
+        if run.wizard.view().step == StepId::Hall {
+            break;
+        }
+    }
+    for _ in 0..300 {
+        run.now_us += 1000;
+        run.wizard.tick(run.now_us, &mut run.dev);
+    }
+    run.dev.estop();
+    run.now_us += 1000;
+    run.wizard.tick(run.now_us, &mut run.dev);
+    match run.wizard.status() {
+        Status::Failed { step, reason } => {
+            assert_eq!(*step, StepId::Hall);
+            assert!(reason.contains("E-stop"), "{reason}");
+        }
+        s => panic!("{s:?}"),
+    }
+    // Retry does not release it
+    run.wizard.act(Action::Retry);
+    run.now_us += 1000;
+    run.wizard.tick(run.now_us, &mut run.dev);
+    assert!(run.dev.is_estopped());
+    assert!(matches!(run.wizard.status(), Status::Failed { reason, .. } if reason.contains("press Reset")));
+    // the operator's Reset, then Retry: the step runs again, to the end
+    run.dev.reset();
+    run.wizard.act(Action::Retry);
+    assert_eq!(run.run([0.0; 2]), Status::Done, "{:?}", run.wizard.view().results);
+    let (origin_mm, _, _) = errors(run.wizard.calibration().unwrap(), run.unit());
+    assert!(origin_mm.iter().all(|e| e.abs() < 0.01), "{origin_mm:?}");
+}

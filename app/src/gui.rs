@@ -595,9 +595,14 @@ impl ConsoleApp {
         if s.replay {
             ui.label(format!("Screen {:.0} fps (UI {:.1} ms)", self.fps(), self.ui_ms));
         } else {
+            // no input yet (the tour, or nobody at the stick): no latency to show
+            let latency = if st.latency_p99_us > 0.0 {
+                format!("{:.0} µs", st.latency_p99_us)
+            } else {
+                "- (no input yet)".to_owned()
+            };
             ui.label(format!(
-                "Input to command p99 {:.0} µs · screen {:.0} fps (UI {:.1} ms)",
-                st.latency_p99_us,
+                "Input to command p99 {latency} · screen {:.0} fps (UI {:.1} ms)",
                 self.fps(),
                 self.ui_ms
             ));

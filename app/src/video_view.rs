@@ -480,9 +480,12 @@ impl VideoPanel {
     /// and where the stick would move the tip in this image.
     fn hud(&self, painter: &egui::Painter, rect: egui::Rect, s: &Snapshot, robot: &Robot, rot: f32) {
         let m = 10.0;
-        let mode = match s.mode {
-            Mode::Tip => "TIP MODE",
-            Mode::Segment => match s.segment {
+        // while the calibration wizard has the unit, that is the mode
+        let calibrating = s.wizard.is_some();
+        let mode = match (calibrating, s.mode) {
+            (true, _) => "CALIBRATION",
+            (false, Mode::Tip) => "TIP MODE",
+            (false, Mode::Segment) => match s.segment {
                 SegmentSel::Proximal => "SEGMENT MODE · PROXIMAL",
                 SegmentSel::Distal => "SEGMENT MODE · DISTAL",
             },
@@ -493,7 +496,7 @@ impl VideoPanel {
             egui::Align2::LEFT_TOP,
             mode,
             20.0,
-            WHITE,
+            if calibrating { AMBER } else { WHITE },
         );
         let (dm, dc) = if s.deadman {
             ("DEADMAN HELD", GREEN)
@@ -502,7 +505,10 @@ impl VideoPanel {
         } else {
             ("DEADMAN RELEASED", Color32::from_gray(190))
         };
-        hud_text(painter, rect.right_top() + egui::vec2(-m, m), egui::Align2::RIGHT_TOP, dm, 20.0, dc);
+        // the deadman moves nothing while the wizard has the unit
+        if !calibrating {
+            hud_text(painter, rect.right_top() + egui::vec2(-m, m), egui::Align2::RIGHT_TOP, dm, 20.0, dc);
+        }
         let mut warnings: Vec<(String, Color32)> = Vec::new();
         if s.device.estop {
             warnings.push(("E-STOP".into(), RED));

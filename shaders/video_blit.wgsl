@@ -8,9 +8,10 @@
 
 struct Params {
     // x, y: the image's size on screen as a fraction of the panel (fit);
-    // z: zoom (1 ... 4); w: turn, radians (clockwise on screen)
+    // z: zoom (1 ... 4)
     fit: vec4<f32>,
-    // x, y: the panel's size in pixels
+    // x, y: the panel's size in pixels; z, w: cosine and sine of the turn
+    // (clockwise on screen)
     panel: vec4<f32>,
 };
 
@@ -36,8 +37,8 @@ fn vs_main(@builtin(vertex_index) i: u32) -> VertexOut {
 fn fs_main(v: VertexOut) -> @location(0) vec4<f32> {
     // panel pixels about the centre, turned back by the operator's angle
     let px = v.q * p.panel.xy;
-    let c = cos(p.fit.w);
-    let s = sin(p.fit.w);
+    let c = p.panel.z;
+    let s = p.panel.w;
     let back = vec2<f32>(c * px.x + s * px.y, -s * px.x + c * px.y);
     // into the image: fitted size, then zoomed about the centre
     let uv = back / (p.fit.xy * p.panel.xy) / p.fit.z + vec2<f32>(0.5, 0.5);

@@ -236,7 +236,9 @@ impl EndoscopeRenderer {
     /// Sets where the image sits in the panel for the next [`Self::paint`].
     pub fn place(&self, queue: &wgpu::Queue, at: &Placement) {
         if let Some(b) = &self.blit {
-            let v = [at.fit[0], at.fit[1], at.zoom, at.turn_rad, at.panel_px[0], at.panel_px[1], 0.0, 0.0];
+            // the turn's cosine and sine once here, not per pixel
+            let (sin, cos) = at.turn_rad.sin_cos();
+            let v = [at.fit[0], at.fit[1], at.zoom, 0.0, at.panel_px[0], at.panel_px[1], cos, sin];
             queue.write_buffer(&b.params, 0, bytemuck::cast_slice(&v));
         }
     }

@@ -114,6 +114,10 @@ fn a_recorder_killed_mid_session_leaves_a_readable_file_missing_at_most_a_second
         "recorded up to {last_s:.2} s of a session killed after {:.2} s: {r}",
         alive.as_secs_f64()
     );
+    eprintln!(
+        "killed after {:.3} s (from spawn): last tick recorded at {last_s:.3} s of the console's clock",
+        alive.as_secs_f64()
+    );
     assert_eq!(tick["monotonic"], true);
     assert!(tick["count"].as_u64().unwrap() > 1000);
     let _ = std::fs::remove_dir_all(&dir);

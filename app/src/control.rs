@@ -339,16 +339,25 @@ pub struct Controller {
 const ENV_PERIOD_US: u64 = 20_000;
 
 const STATS_WINDOW: usize = 5000;
+
+/// How far (in periods) the control loop catches up after a late wake-up
+/// before it gives the missed ticks up.
+const CATCH_UP_PERIODS: u32 = 10;
 /// A nested depth below this counts as "at the boundary" for bending.
 const NESTED_SNAP_MM: f64 = 0.05;
 
-fn percentile(v: &VecDeque<f64>, p: f64) -> f64 {
+/// The `p`-quantiles (each in 0 ... 1) of a window, by selection (linear
+/// time, no full sort): the control thread computes these while it runs.
+fn percentiles<const N: usize>(v: &VecDeque<f64>, ps: [f64; N]) -> [f64; N] {
     if v.is_empty() {
-        return 0.0;
+        return [0.0; N];
     }
     let mut s: Vec<f64> = v.iter().copied().collect();
-    s.sort_by(f64::total_cmp);
-    s[((s.len() - 1) as f64 * p).round() as usize]
+    let last = s.len() - 1;
+    ps.map(|p| {
+        let k = ((last as f64 * p).round() as usize).min(last);
+        *s.select_nth_unstable_by(k, f64::total_cmp).1
+    })
 }
 
 impl Controller {
@@ -1029,23 +1038,27 @@ impl Controller {
     #[must_use]
     pub fn compute_stats(&self, now_us: u64) -> LoopStats {
         let span = self.first_tick_us.map_or(0.0, |t| now_us.saturating_sub(t) as f64 * 1e-6);
+        let jitter = percentiles(&self.jitter, [0.5, 0.99, 1.0]);
+        let latency = percentiles(&self.latency, [0.5, 0.99, 1.0]);
+        let work = percentiles(&self.work, [0.99, 1.0]);
+        let ik = percentiles(&self.ik_times, [0.5, 0.99, 1.0]);
         LoopStats {
             ticks: self.ticks,
             rate_hz: if span > 0.0 { (self.ticks - 1) as f64 / span } else { 0.0 },
             period_us: 1e6 / self.cfg.rate_hz,
-            jitter_p50_us: percentile(&self.jitter, 0.5),
-            jitter_p99_us: percentile(&self.jitter, 0.99),
-            jitter_max_us: self.jitter.iter().copied().fold(0.0, f64::max),
+            jitter_p50_us: jitter[0],
+            jitter_p99_us: jitter[1],
+            jitter_max_us: jitter[2],
             overruns: self.overruns,
             late_ticks: self.late_ticks,
-            latency_p50_us: percentile(&self.latency, 0.5),
-            latency_p99_us: percentile(&self.latency, 0.99),
-            latency_max_us: self.latency.iter().copied().fold(0.0, f64::max),
-            work_p99_us: percentile(&self.work, 0.99),
-            work_max_us: self.work.iter().copied().fold(0.0, f64::max),
-            ik_p50_us: percentile(&self.ik_times, 0.5),
-            ik_p99_us: percentile(&self.ik_times, 0.99),
-            ik_max_us: self.ik_times.iter().copied().fold(0.0, f64::max),
+            latency_p50_us: latency[0],
+            latency_p99_us: latency[1],
+            latency_max_us: latency[2],
+            work_p99_us: work[0],
+            work_max_us: work[1],
+            ik_p50_us: ik[0],
+            ik_p99_us: ik[1],
+            ik_max_us: ik[2],
         }
     }
 
@@ -1336,13 +1349,16 @@ pub fn spawn(mut controller: Controller, mut pollers: Vec<Box<dyn InputPoller>>,
                     );
                 }
                 controller.record_work(work_us);
+                // Keep to the schedule (as ros2_control's loop does): after a
+                // late wake-up the next ticks follow back to back until the
+                // loop is on time again, so it runs at its configured rate.
+                // Only a stall of more than CATCH_UP_PERIODS is given up.
                 next += period;
                 let now = Instant::now();
                 if next > now {
                     std::thread::sleep(next - now);
-                }
-                if Instant::now() > next + period {
-                    next = Instant::now(); // overrun: do not try to catch up in a burst
+                } else if now > next + period * CATCH_UP_PERIODS {
+                    next = now;
                 }
             }
         })

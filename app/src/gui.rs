@@ -715,8 +715,8 @@ impl ConsoleApp {
                 .show_background(false)
                 .show(ui, |p| {
                     for (k, &i) in idx.iter().enumerate() {
-                        // the last 10 s at 10 Hz: enough for the eye, cheap to draw
-                        let recent = s.history.iter().rev().take(1000).step_by(10).rev();
+                        // the history: the last 10 s at 10 Hz, enough for the eye
+                        let recent = s.history.iter();
                         let cmd: PlotPoints = recent.clone().map(|(t, c, _)| [*t, c.to_vector()[i]]).collect();
                         let meas: PlotPoints = recent.filter_map(|(t, _, m)| m.map(|m| [*t, m.to_vector()[i]])).collect();
                         p.line(Line::new(format!("{} commanded", names[i]), cmd).color(colors[k]).width(2.0));

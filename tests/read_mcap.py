@@ -34,4 +34,14 @@ with open(sys.argv[1], "rb") as f:
             out["metadata"][m.name] = dict(m.metadata)
     except Exception:
         pass
+# a finished file ends with a summary (statistics) and a footer
+out["summary_message_count"] = None
+with open(sys.argv[1], "rb") as f:
+    try:
+        from mcap.reader import SeekingReader
+        summary = SeekingReader(f).get_summary()
+        if summary is not None and summary.statistics is not None:
+            out["summary_message_count"] = summary.statistics.message_count
+    except Exception:
+        pass
 print(json.dumps(out))

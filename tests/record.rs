@@ -1,7 +1,8 @@
 //! Session recording, read back by an independent MCAP reader (the `mcap`
 //! Python package; `make test` installs it): channels, schemas, message
 //! counts, monotonic times; and a recorder killed with SIGKILL leaves a file
-//! that reader opens, missing at most the last second.
+//! that reader opens, missing at most the last second; one ended by SIGTERM
+//! is finished (its summary written).
 
 use std::path::Path;
 use std::process::Command;
@@ -120,5 +121,35 @@ fn a_recorder_killed_mid_session_leaves_a_readable_file_missing_at_most_a_second
     );
     assert_eq!(tick["monotonic"], true);
     assert!(tick["count"].as_u64().unwrap() > 1000);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_session_ended_by_sigterm_finishes_its_recording() {
+    let dir = tmp("sigterm");
+    let path = dir.join("term.mcap");
+    let child = Command::new(bin())
+        .args(["demo", "--headless", "--seconds", "60", "--record"])
+        .arg(&path)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    let sent = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
+    assert!(sent.success());
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "a SIGTERM ends the session normally: {:?}", out.status);
+    let doc: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(doc["stopped_by_signal"], true, "{doc}");
+    assert!(doc["ran_s"].as_f64().unwrap() < 10.0, "{doc}");
+    let written = doc["recording"]["messages"].as_u64().expect("the recording was finished");
+    let r = read(&path);
+    assert!(r["error"].is_null(), "{r}");
+    assert_eq!(
+        r["summary_message_count"].as_u64(),
+        Some(written),
+        "the summary counts every message: {r}"
+    );
+    assert_eq!(count_all(&r["channels"]), written);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -117,13 +117,18 @@ pub fn run(args: DemoArgs) -> ExitCode {
             }
         }
     };
+    let stop = crate::signals::StopRequest::install();
     let start = Instant::now();
     let handle = control::spawn(controller, vec![Box::new(ScriptedStick { start })], start);
     handle.send(Intent::SelectSegment(SegmentSel::Distal));
     let total = Duration::from_secs_f64(args.seconds);
-    std::thread::sleep(total / 2);
-    handle.send(Intent::SetMode(Mode::Tip));
-    std::thread::sleep(total - total / 2);
+    // SIGINT or SIGTERM ends the session early, its recording finished
+    let mut stopped = stop.sleep(total / 2);
+    if !stopped {
+        handle.send(Intent::SetMode(Mode::Tip));
+        stopped = stop.sleep(total - total / 2);
+    }
+    let ran_s = start.elapsed().as_secs_f64();
     let snap = handle.latest();
     drop(handle);
     let recording = recorder.map(|r| {
@@ -141,6 +146,8 @@ pub fn run(args: DemoArgs) -> ExitCode {
     let faults: Vec<String> = s.device.faults.iter().map(ToString::to_string).collect();
     let doc = json!({
         "seconds": args.seconds,
+        "ran_s": ran_s,
+        "stopped_by_signal": stopped,
         "rate_hz_configured": args.rate_hz,
         "rate_hz": st.rate_hz,
         "ticks": st.ticks,

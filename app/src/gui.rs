@@ -51,6 +51,8 @@ pub struct ConsoleApp {
     fov_rad: f64,
     /// Resolution of the 3D view's image relative to the screen.
     view_scale: f32,
+    /// SIGINT/SIGTERM: close the window as the close button would.
+    stop: Option<crate::signals::StopRequest>,
 }
 
 impl ConsoleApp {
@@ -112,6 +114,7 @@ impl ConsoleApp {
             calibration: crate::calibration_view::CalibrationWindow::new("calibration".into()),
             fov_rad,
             view_scale,
+            stop: None,
         }
     }
 
@@ -446,6 +449,9 @@ impl eframe::App for ConsoleApp {
     }
 
     fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+        if self.stop.as_ref().is_some_and(crate::signals::StopRequest::requested) {
+            ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
+        }
         let began = Instant::now();
         self.ui_inner(ui);
         let ms = began.elapsed().as_secs_f64() * 1e3;
@@ -772,20 +778,23 @@ pub fn run_replay(path: &std::path::Path) -> ExitCode {
         dithering: false,
         ..eframe::NativeOptions::default()
     };
+    let stop = crate::signals::StopRequest::install();
     let result = eframe::run_native(
         "dissector-console",
         native,
         Box::new(move |cc| {
             let start = Instant::now();
             let clock: crate::video::Clock = Arc::new(move || start.elapsed().as_micros() as u64);
-            Ok(Box::new(ConsoleApp::with_video(
+            let mut app = ConsoleApp::with_video(
                 Box::new(control),
                 Robot::default(),
                 cc.wgpu_render_state.as_ref(),
                 crate::config::VideoConfig::default(),
                 true,
                 clock,
-            )))
+            );
+            app.stop = Some(stop);
+            Ok(Box::new(app))
         }),
     );
     match result {
@@ -897,11 +906,13 @@ pub fn run(opts: Options) -> ExitCode {
         },
         ..eframe::NativeOptions::default()
     };
+    let stop = crate::signals::StopRequest::install();
     let result = eframe::run_native(
         "dissector-console",
         native,
         Box::new(move |cc| {
             let mut app = ConsoleApp::with_video(Box::new(handle), robot, cc.wgpu_render_state.as_ref(), video, demo, clock);
+            app.stop = Some(stop);
             app.set_calibration_dir(calibration_dir);
             if frame_stats {
                 app.log_frame_stats();

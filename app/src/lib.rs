@@ -15,6 +15,7 @@ pub mod kin;
 pub mod record;
 pub mod replay;
 pub mod scene;
+pub mod signals;
 pub mod sim_cmd;
 pub mod validate_cmd;
 pub mod validation_view;

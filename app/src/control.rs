@@ -614,10 +614,12 @@ impl Controller {
             measured: d.measured,
             motor_targets,
             magnetic_counts: d.telemetry.as_ref().map(|t| t.motors.map(|m| m.magnetic_counts)),
-            ik_status: (self.mode == Mode::Tip)
-                .then_some(self.ik_status)
-                .flatten()
-                .map(|s| format!("{s:?}")),
+            ik_status: (self.mode == Mode::Tip).then_some(self.ik_status).flatten().map(|s| match s {
+                // no allocation per tick: the recorder frees what it gets
+                IkStatus::Converged => "Converged",
+                IkStatus::PositionOnly => "PositionOnly",
+                IkStatus::Unreachable => "Unreachable",
+            }),
             ik_us: (self.mode == Mode::Tip).then_some(self.ik_us),
             ik_iterations: (self.mode == Mode::Tip).then_some(self.ik_iterations),
             out_of_reach: self.out_of_reach,
@@ -1278,6 +1280,12 @@ fn raise_priority() -> Result<(), String> {
     .map_err(|e| format!("{e:?}"))
 }
 
+/// The calling thread's processor time, µs.
+fn thread_cpu_us() -> f64 {
+    let t = rustix::time::clock_gettime(rustix::time::ClockId::ThreadCPUTime);
+    t.tv_sec as f64 * 1e6 + t.tv_nsec as f64 * 1e-3
+}
+
 /// Runs `controller` on a named thread at its rate; `start` is the clock's
 /// origin (shared with the UI, which stamps its key samples with it).
 pub fn spawn(mut controller: Controller, mut pollers: Vec<Box<dyn InputPoller>>, start: Instant) -> ControlHandle {
@@ -1298,10 +1306,12 @@ pub fn spawn(mut controller: Controller, mut pollers: Vec<Box<dyn InputPoller>>,
                     format!("Control thread runs without real-time priority ({e}); expect jitter."),
                 );
             }
+
             let mut next = Instant::now();
             let mut last_publish_us = 0u64;
             while !stop2.load(std::sync::atomic::Ordering::Relaxed) {
                 let began = Instant::now();
+                let began_cpu = thread_cpu_us();
                 let now_us = start.elapsed().as_micros() as u64;
                 while let Ok((_, intent)) = rx.try_recv() {
                     controller.handle(now_us, intent);
@@ -1338,11 +1348,14 @@ pub fn spawn(mut controller: Controller, mut pollers: Vec<Box<dyn InputPoller>>,
                 let publish_us = publish_began.elapsed().as_secs_f64() * 1e6;
                 let work_us = began.elapsed().as_secs_f64() * 1e6;
                 if work_us > period.as_secs_f64() * 1e6 {
+                    // on the processor for how much of it: the rest the thread
+                    // was kept off it (by the system or the hypervisor)
+                    let cpu_us = thread_cpu_us() - began_cpu;
                     controller.say(
                         now_us,
                         Severity::Warning,
                         format!(
-                            "Control iteration took {work_us:.0} µs (tick {tick_us:.0} of which device {:.0}, snapshot {publish_us:.0}, inputs and intents {:.0}).",
+                            "Control iteration took {work_us:.0} µs, {cpu_us:.0} µs of it on the processor (tick {tick_us:.0} of which device {:.0}, snapshot {publish_us:.0}, inputs and intents {:.0}).",
                             controller.last_device_us,
                             work_us - tick_us - publish_us
                         ),

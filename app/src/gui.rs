@@ -705,6 +705,10 @@ impl ConsoleApp {
             Color32::from_rgb(110, 210, 120),
             Color32::from_rgb(110, 160, 250),
         ];
+        // both plots fit in what the panel has left (a smaller window gets
+        // shorter plots, never a plot cut off at the bottom)
+        let row = ui.text_style_height(&egui::TextStyle::Body) + ui.spacing().item_spacing.y;
+        let plot_h = ((ui.available_height() - 3.0 * row - 2.0 * ui.spacing().item_spacing.y) / 2.0).clamp(40.0, 105.0);
         let plot_for = |ui: &mut egui::Ui, id: &str, title: &str, idx: [usize; 3]| {
             // A legend as one row of coloured words: egui_plot's legend boxes
             // cost a software rasteriser more than the traces.
@@ -715,7 +719,7 @@ impl ConsoleApp {
                 }
             });
             Plot::new(id)
-                .height(105.0)
+                .height(plot_h)
                 .allow_scroll(false)
                 .allow_drag(false)
                 .show_background(false)

@@ -7,6 +7,15 @@ use std::process::ExitCode;
 
 use dissector_console::{demo, gui, joystick_cmd, kin, sim_cmd};
 
+/// mimalloc, not glibc's malloc: what the real-time control thread allocates
+/// is freed by ordinary threads (the recorder, the screen), and glibc frees
+/// into the owner's arena under that arena's lock; an ordinary thread
+/// preempted while holding it stalled the control loop for milliseconds
+/// (with a recording on, the loop ran at 914-985 Hz instead of 1000 under
+/// Xvfb). mimalloc hands such frees back without a lock.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 #[derive(Debug, Parser)]
 #[command(
     name = "dissector-console",

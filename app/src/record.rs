@@ -51,7 +51,7 @@ pub struct TickRecord {
     pub motor_targets: Option<[i32; 6]>,
     /// Magnetic-encoder counts of the last telemetry.
     pub magnetic_counts: Option<[i32; 6]>,
-    pub ik_status: Option<String>,
+    pub ik_status: Option<&'static str>,
     /// Wall time of this tick's inverse solve, microseconds (tip mode).
     pub ik_us: Option<f64>,
     /// FK + Jacobian evaluations of that solve.
@@ -271,6 +271,9 @@ pub fn file_name(at: jiff::Timestamp, unit_serial: &str) -> String {
     format!("dissector-{}-{serial}.mcap", at.strftime("%Y%m%d-%H%M%S"))
 }
 
+/// How often the recorder looks for new records (the queue holds seconds' worth).
+const POLL_EVERY: Duration = Duration::from_millis(5);
+
 /// How often the open chunk is closed and the file flushed.
 pub const FLUSH_EVERY: Duration = Duration::from_millis(500);
 
@@ -386,7 +389,12 @@ impl Recorder {
                             }
                         }
                     }
-                    match rx.recv_timeout(Duration::from_millis(50)) {
+                    // Polled, never waited on: a receiver asleep in the
+                    // channel makes every send of the (real-time) control
+                    // thread take the channel's wake-up lock, which this
+                    // ordinary thread may hold when it is preempted. Polling
+                    // keeps the control thread's sends lock-free.
+                    match rx.try_recv() {
                         Ok(r) => {
                             write_all(&mut w, &ids, &mut seq, &r)?;
                             written += 1;
@@ -396,8 +404,8 @@ impl Recorder {
                                 written += 1;
                             }
                         }
-                        Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
-                        Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+                        Err(std::sync::mpsc::TryRecvError::Empty) => std::thread::sleep(POLL_EVERY),
+                        Err(std::sync::mpsc::TryRecvError::Disconnected) => break,
                     }
                     if last_flush.elapsed() >= FLUSH_EVERY {
                         w.flush().map_err(|e| e.to_string())?;

@@ -1286,6 +1286,19 @@ fn thread_cpu_us() -> f64 {
     t.tv_sec as f64 * 1e6 + t.tv_nsec as f64 * 1e-3
 }
 
+/// The control loop's next deadline after the one at `due`, at `now`.
+/// It keeps to the schedule (as ros2_control's loop does): after a late
+/// wake-up the next ticks are due at once, back to back, until the loop is on
+/// time again, so it runs at its configured rate. Only a stall of more than
+/// [`CATCH_UP_PERIODS`] is given up: the schedule restarts from `now`.
+fn next_deadline<T>(due: T, now: T, period: Duration) -> T
+where
+    T: Copy + PartialOrd + std::ops::Add<Duration, Output = T>,
+{
+    let next = due + period;
+    if now > next + period * CATCH_UP_PERIODS { now } else { next }
+}
+
 /// Runs `controller` on a named thread at its rate; `start` is the clock's
 /// origin (shared with the UI, which stamps its key samples with it).
 pub fn spawn(mut controller: Controller, mut pollers: Vec<Box<dyn InputPoller>>, start: Instant) -> ControlHandle {
@@ -1362,16 +1375,10 @@ pub fn spawn(mut controller: Controller, mut pollers: Vec<Box<dyn InputPoller>>,
                     );
                 }
                 controller.record_work(work_us);
-                // Keep to the schedule (as ros2_control's loop does): after a
-                // late wake-up the next ticks follow back to back until the
-                // loop is on time again, so it runs at its configured rate.
-                // Only a stall of more than CATCH_UP_PERIODS is given up.
-                next += period;
                 let now = Instant::now();
+                next = next_deadline(next, now, period);
                 if next > now {
                     std::thread::sleep(next - now);
-                } else if now > next + period * CATCH_UP_PERIODS {
-                    next = now;
                 }
             }
         })
@@ -1389,6 +1396,40 @@ pub fn spawn(mut controller: Controller, mut pollers: Vec<Box<dyn InputPoller>>,
 mod tests {
     use super::*;
     use crate::demo::demo_device;
+
+    #[test]
+    fn the_loop_catches_up_after_a_late_wake_up_and_gives_up_a_long_stall() {
+        let ms = Duration::from_millis;
+        let period = ms(1);
+        // on time: the next period
+        assert_eq!(next_deadline(ms(100), ms(100), period), ms(101));
+        // woken 3 ms late: the next three deadlines are already due (back to back)
+        let (mut due, now) = (ms(100), ms(103));
+        let mut at_once = 0;
+        loop {
+            due = next_deadline(due, now, period);
+            if due > now {
+                break;
+            }
+            at_once += 1;
+        }
+        assert_eq!((at_once, due), (3, ms(104)), "three ticks caught up, then on schedule");
+        // a stall of more than CATCH_UP_PERIODS: the schedule restarts from now
+        let late = ms(100) + period * (CATCH_UP_PERIODS + 2);
+        assert_eq!(next_deadline(ms(100), late, period), late);
+    }
+
+    #[test]
+    fn percentiles_by_selection_equal_those_of_the_sorted_window() {
+        let v: VecDeque<f64> = (0..1001).map(|i| f64::from((i * 7919) % 1001)).collect();
+        let mut sorted: Vec<f64> = v.iter().copied().collect();
+        sorted.sort_by(f64::total_cmp);
+        assert_eq!(
+            percentiles(&v, [0.0, 0.5, 0.99, 1.0]),
+            [sorted[0], sorted[500], sorted[990], sorted[1000]]
+        );
+        assert_eq!(percentiles(&VecDeque::new(), [0.5]), [0.0]);
+    }
 
     fn ready() -> (Controller, u64) {
         let cfg = ControlConfig {

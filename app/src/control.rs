@@ -1286,6 +1286,37 @@ fn thread_cpu_us() -> f64 {
     t.tv_sec as f64 * 1e6 + t.tv_nsec as f64 * 1e-3
 }
 
+/// The processor kept for the control thread on a machine with two or
+/// more: the last one. The screen's thread is kept off it
+/// ([`keep_off_control_cpu`]).
+fn control_cpu() -> Option<usize> {
+    let n = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
+    (n >= 2).then(|| n - 1)
+}
+
+/// Pins the calling thread to the control thread's processor.
+fn pin_to_control_cpu() -> Result<(), String> {
+    let Some(cpu) = control_cpu() else { return Ok(()) };
+    let mut set = rustix::thread::CpuSet::new();
+    set.set(cpu);
+    rustix::thread::sched_setaffinity(None, &set).map_err(|e| e.to_string())
+}
+
+/// Keeps the calling thread (the screen's) off the control thread's
+/// processor. The kernel here may not preempt a thread inside a system call
+/// (`CONFIG_PREEMPT_NONE`), and the screen's thread hands each frame to the X
+/// server in one large socket write (Mesa's software present): up to ~18 ms
+/// in which a real-time thread waiting for that processor cannot run.
+/// Threads created before the call (the rasteriser's) keep every processor.
+pub fn keep_off_control_cpu() {
+    let Some(cpu) = control_cpu() else { return };
+    let mut set = rustix::thread::CpuSet::new();
+    for c in 0..cpu {
+        set.set(c);
+    }
+    let _ = rustix::thread::sched_setaffinity(None, &set);
+}
+
 /// The control loop's next deadline after the one at `due`, at `now`.
 /// It keeps to the schedule (as ros2_control's loop does): after a late
 /// wake-up the next ticks are due at once, back to back, until the loop is on
@@ -1312,6 +1343,9 @@ pub fn spawn(mut controller: Controller, mut pollers: Vec<Box<dyn InputPoller>>,
         .spawn(move || {
             // Real-time scheduling where the system allows it: on a loaded
             // machine a normal thread is woken late by milliseconds.
+            if let Err(e) = pin_to_control_cpu() {
+                controller.say(0, Severity::Info, format!("Control thread not kept on its own processor ({e})."));
+            }
             if let Err(e) = raise_priority() {
                 controller.say(
                     0,

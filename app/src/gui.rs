@@ -915,6 +915,8 @@ pub fn run(opts: Options) -> ExitCode {
         "dissector-console",
         native,
         Box::new(move |cc| {
+            // the renderer's threads exist by now and keep every processor
+            control::keep_off_control_cpu();
             let mut app = ConsoleApp::with_video(Box::new(handle), robot, cc.wgpu_render_state.as_ref(), video, demo, clock);
             app.stop = Some(stop);
             app.set_calibration_dir(calibration_dir);

@@ -1354,6 +1354,9 @@ pub fn spawn(mut controller: Controller, mut pollers: Vec<Box<dyn InputPoller>>,
                 );
             }
 
+            // one snapshot before the schedule starts: the first one's
+            // allocations and page faults took ~6 ms, an overrun at 0 s
+            drop(controller.snapshot(0));
             let mut next = Instant::now();
             let mut last_publish_us = 0u64;
             while !stop2.load(std::sync::atomic::Ordering::Relaxed) {

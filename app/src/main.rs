@@ -61,8 +61,48 @@ enum Command {
     Calibrate(dissector_console::calibration::CalibrateArgs),
 }
 
+/// Mesa and the X libraries allocate with glibc's malloc, which by default
+/// hands the top of its heap back after each large free and takes it again
+/// the next frame: ~55 000 page faults a second with the screen on, each with
+/// TLB flushes that reach the control thread's processor too (and on a
+/// virtual machine, exits to the host). With heap trimming off the console
+/// saw ~150 a second, the screen ran at 54 fps instead of 40-48 and the
+/// control loop's jitter p99 halved. glibc reads these settings only when a
+/// program starts, so the console starts itself again, once, with them.
+#[cfg(target_os = "linux")]
+fn keep_glibc_heap() {
+    use std::os::unix::process::CommandExt;
+    const TUNABLES: &str = "glibc.malloc.trim_threshold=268435456:glibc.malloc.mmap_threshold=33554432";
+    let current = std::env::var("GLIBC_TUNABLES").unwrap_or_default();
+    if current.contains("glibc.malloc.trim_threshold") {
+        return; // set already (by us, or by whoever started us)
+    }
+    let Ok(exe) = std::env::current_exe() else { return };
+    let value = if current.is_empty() {
+        TUNABLES.to_owned()
+    } else {
+        format!("{current}:{TUNABLES}")
+    };
+    let mut args = std::env::args_os();
+    let arg0 = args.next().unwrap_or_else(|| exe.clone().into_os_string());
+    // returns only if the new start failed: then run on as we are
+    let err = std::process::Command::new(&exe)
+        .arg0(arg0)
+        .args(args)
+        .env("GLIBC_TUNABLES", value)
+        .exec();
+    eprintln!("dissector-console: could not restart with glibc's heap kept ({err}); running on");
+}
+
+#[cfg(not(target_os = "linux"))]
+fn keep_glibc_heap() {}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // the screen and the headless demo run the real-time loop
+    if matches!(cli.command, None | Some(Command::Demo(_))) {
+        keep_glibc_heap();
+    }
     match cli.command {
         Some(Command::Kin(args)) => kin::run(args),
         Some(Command::Demo(args)) => demo::run(args),

@@ -3,7 +3,7 @@
 //! offscreen through egui_wgpu at 1280x800, with what egui hands the GPU.
 //!
 //! A benchmark, not a check (ignored):
-//! `cargo test --release -p dissector-console --test frame_cost -- --ignored --nocapture`
+//! `cargo test --release -p dissector-console --test frame_cost -- --ignored --nocapture --test-threads 1`
 
 use dissector_console::control::{ControlConfig, Controller, SteppedControl};
 use dissector_console::demo::demo_device;

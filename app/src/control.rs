@@ -1384,11 +1384,13 @@ pub fn spawn(mut controller: Controller, mut pollers: Vec<Box<dyn InputPoller>>,
                     let handed_us = start.elapsed().as_micros() as u64;
                     controller.record_latency(handed_us.saturating_sub(inp.t_us) as f64);
                 }
-                // The screen needs a few hundred snapshots a second, not a
-                // thousand. Never wait for the reader: if it holds the slot
-                // (it may have been preempted meanwhile), publish next tick.
+                // The screen draws at most 60 frames a second: a snapshot
+                // every 10 ms is plenty, and each one is work (and
+                // allocation) on this thread. Never wait for the reader: if
+                // it holds the slot (it may have been preempted meanwhile),
+                // publish next tick.
                 let publish_began = Instant::now();
-                if now_us.saturating_sub(last_publish_us) >= 4_000 {
+                if now_us.saturating_sub(last_publish_us) >= 10_000 {
                     let snap = Arc::new(controller.snapshot(now_us));
                     if let Ok(mut slot) = shared2.try_lock() {
                         *slot = Some(snap);

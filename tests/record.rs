@@ -86,6 +86,16 @@ fn a_headless_demo_recording_reads_back_with_every_channel() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A minute-long headless demo recording into `path`, started now.
+fn recording_demo(path: &Path, stdout: std::process::Stdio) -> std::process::Child {
+    Command::new(bin())
+        .args(["demo", "--headless", "--seconds", "60", "--record"])
+        .arg(path)
+        .stdout(stdout)
+        .spawn()
+        .unwrap()
+}
+
 fn count_all(ch: &serde_json::Value) -> u64 {
     ch.as_object().unwrap().values().map(|c| c["count"].as_u64().unwrap()).sum()
 }
@@ -95,12 +105,7 @@ fn a_recorder_killed_mid_session_leaves_a_readable_file_missing_at_most_a_second
     let dir = tmp("killed");
     let path = dir.join("killed.mcap");
     let spawned = Instant::now();
-    let mut child = Command::new(bin())
-        .args(["demo", "--headless", "--seconds", "60", "--record"])
-        .arg(&path)
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut child = recording_demo(&path, std::process::Stdio::null());
     std::thread::sleep(Duration::from_secs(3));
     // SIGKILL: no destructor, no footer
     child.kill().unwrap();
@@ -128,12 +133,7 @@ fn a_recorder_killed_mid_session_leaves_a_readable_file_missing_at_most_a_second
 fn a_session_ended_by_sigterm_finishes_its_recording() {
     let dir = tmp("sigterm");
     let path = dir.join("term.mcap");
-    let child = Command::new(bin())
-        .args(["demo", "--headless", "--seconds", "60", "--record"])
-        .arg(&path)
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = recording_demo(&path, std::process::Stdio::piped());
     std::thread::sleep(Duration::from_secs(2));
     let sent = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
     assert!(sent.success());

@@ -614,12 +614,10 @@ impl Controller {
             measured: d.measured,
             motor_targets,
             magnetic_counts: d.telemetry.as_ref().map(|t| t.motors.map(|m| m.magnetic_counts)),
-            ik_status: (self.mode == Mode::Tip).then_some(self.ik_status).flatten().map(|s| match s {
-                // no allocation per tick: the recorder frees what it gets
-                IkStatus::Converged => "Converged",
-                IkStatus::PositionOnly => "PositionOnly",
-                IkStatus::Unreachable => "Unreachable",
-            }),
+            ik_status: (self.mode == Mode::Tip)
+                .then_some(self.ik_status)
+                .flatten()
+                .map(crate::record::ik_status_name),
             ik_us: (self.mode == Mode::Tip).then_some(self.ik_us),
             ik_iterations: (self.mode == Mode::Tip).then_some(self.ik_iterations),
             out_of_reach: self.out_of_reach,
@@ -1341,11 +1339,12 @@ pub fn spawn(mut controller: Controller, mut pollers: Vec<Box<dyn InputPoller>>,
     let thread = std::thread::Builder::new()
         .name("control".into())
         .spawn(move || {
-            // Real-time scheduling where the system allows it: on a loaded
-            // machine a normal thread is woken late by milliseconds.
+            // its own processor, clear of the screen's thread
             if let Err(e) = pin_to_control_cpu() {
                 controller.say(0, Severity::Info, format!("Control thread not kept on its own processor ({e})."));
             }
+            // Real-time scheduling where the system allows it: on a loaded
+            // machine a normal thread is woken late by milliseconds.
             if let Err(e) = raise_priority() {
                 controller.say(
                     0,

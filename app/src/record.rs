@@ -271,6 +271,26 @@ pub fn file_name(at: jiff::Timestamp, unit_serial: &str) -> String {
     format!("dissector-{}-{serial}.mcap", at.strftime("%Y%m%d-%H%M%S"))
 }
 
+/// The names the recording gives inverse-kinematics outcomes (`/control/tick`
+/// `ik_status`); replay reads them back with [`ik_status_from_name`].
+const IK_STATUS_NAMES: [(dissector_core::IkStatus, &str); 3] = [
+    (dissector_core::IkStatus::Converged, "Converged"),
+    (dissector_core::IkStatus::PositionOnly, "PositionOnly"),
+    (dissector_core::IkStatus::Unreachable, "Unreachable"),
+];
+
+/// The recording's name of an IK outcome (static: a tick record allocates nothing).
+#[must_use]
+pub fn ik_status_name(status: dissector_core::IkStatus) -> &'static str {
+    IK_STATUS_NAMES.iter().find(|(s, _)| *s == status).map_or("", |(_, n)| n)
+}
+
+/// The IK outcome a recording names, if it is one.
+#[must_use]
+pub fn ik_status_from_name(name: &str) -> Option<dissector_core::IkStatus> {
+    IK_STATUS_NAMES.iter().find(|(_, n)| *n == name).map(|(s, _)| *s)
+}
+
 /// How often the recorder looks for new records (the queue holds seconds' worth).
 const POLL_EVERY: Duration = Duration::from_millis(5);
 
@@ -491,6 +511,15 @@ pub fn read_messages(path: &Path) -> Result<Vec<(String, u64, serde_json::Value)
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ik_outcome_names_read_back() {
+        for (status, name) in IK_STATUS_NAMES {
+            assert_eq!(ik_status_name(status), name);
+            assert_eq!(ik_status_from_name(name), Some(status));
+        }
+        assert_eq!(ik_status_from_name("converged"), None);
+    }
 
     #[test]
     fn names_carry_date_time_and_serial() {

@@ -62,12 +62,7 @@ impl Recording {
                     estop: v["estop"].as_bool().unwrap_or(false),
                     commanded: joints(&v["commanded"]),
                     measured: joints(&v["measured"]),
-                    ik_status: match v["ik_status"].as_str() {
-                        Some("Converged") => Some(IkStatus::Converged),
-                        Some("PositionOnly") => Some(IkStatus::PositionOnly),
-                        Some("Unreachable") => Some(IkStatus::Unreachable),
-                        _ => None,
-                    },
+                    ik_status: v["ik_status"].as_str().and_then(crate::record::ik_status_from_name),
                     out_of_reach: v["out_of_reach"].as_bool().unwrap_or(false),
                 }),
                 "/log" => rec.log.push(LogLine {

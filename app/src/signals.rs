@@ -7,7 +7,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 /// A flag set by the first SIGINT or SIGTERM.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 pub struct StopRequest(Arc<AtomicBool>);
 
 impl StopRequest {

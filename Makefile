@@ -1,6 +1,6 @@
 # The two commands of the README. Each first checks for the system packages
 # the build needs and installs what is missing.
-.PHONY: run test bench deps
+.PHONY: run test bench deps rtcheck
 
 deps:
 	@bash scripts/ensure-deps.sh
@@ -17,3 +17,8 @@ test: deps
 # Speed figures: criterion groups, then per-solve percentiles.
 bench: deps
 	cargo bench --locked -p dissector-core --bench kinematics
+
+# Is this computer fit to run the control loop without overruns? A minute
+# of cyclictest on the control thread's processor at the loop's period.
+rtcheck:
+	@bash scripts/rtcheck.sh 60 1000

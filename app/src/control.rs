@@ -1315,6 +1315,20 @@ pub fn keep_off_control_cpu() {
     let _ = rustix::thread::sched_setaffinity(None, &set);
 }
 
+/// A word for the operator when this computer is a virtual machine (the
+/// processor's `hypervisor` flag): its host can take a processor away for
+/// milliseconds, and an iteration caught by that overruns.
+fn virtual_machine_note() -> Option<String> {
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").ok()?;
+    let flags = cpuinfo.lines().find(|l| l.starts_with("flags"))?;
+    flags.split_whitespace().any(|f| f == "hypervisor").then(|| {
+        "This computer is a virtual machine: its host can take the processor away from the control loop for \
+         milliseconds, and an iteration it catches overruns. `make rtcheck` measures how often; drive the robot \
+         from dedicated cores or real hardware."
+            .to_owned()
+    })
+}
+
 /// The control loop's next deadline after the one at `due`, at `now`.
 /// It keeps to the schedule (as ros2_control's loop does): after a late
 /// wake-up the next ticks are due at once, back to back, until the loop is on
@@ -1351,6 +1365,10 @@ pub fn spawn(mut controller: Controller, mut pollers: Vec<Box<dyn InputPoller>>,
                     Severity::Warning,
                     format!("Control thread runs without real-time priority ({e}); expect jitter."),
                 );
+            }
+
+            if let Some(note) = virtual_machine_note() {
+                controller.say(0, Severity::Info, note);
             }
 
             // one snapshot before the schedule starts: the first one's

@@ -873,7 +873,9 @@ pub fn run(opts: Options) -> ExitCode {
             }
         }
     });
-    let mut pollers: Vec<Box<dyn control::InputPoller>> = crate::input::gamepad_poller(opts.device.gamepad.clone()).into_iter().collect();
+    let mut pollers: Vec<Box<dyn control::InputPoller>> = crate::input::gamepad_poller(opts.device.gamepad.clone(), move || start.elapsed().as_micros() as u64)
+            .into_iter()
+            .collect();
     if let Some(j) = &opts.device.joystick {
         match crate::input::JoystickPoller::bind(j) {
             Ok(p) => pollers.push(Box::new(p)),

@@ -1164,7 +1164,28 @@ pub struct ControlHandle {
     pub snapshot: SharedSnapshot,
     pub start: Instant,
     stop: Arc<std::sync::atomic::AtomicBool>,
+    faults: Arc<LoopFaults>,
     thread: Option<std::thread::JoinHandle<()>>,
+}
+
+/// Where the control thread's page faults are counted: its thread id and
+/// its count when the schedule started (0 until then).
+#[derive(Default)]
+struct LoopFaults {
+    tid: std::sync::atomic::AtomicI32,
+    at_start: std::sync::atomic::AtomicU64,
+}
+
+/// Page faults (minor and major) thread `tid` of this process has taken so
+/// far, from `/proc`; `None` where that cannot be read.
+fn thread_page_faults(tid: i32) -> Option<u64> {
+    let stat = std::fs::read_to_string(format!("/proc/self/task/{tid}/stat")).ok()?;
+    // after the command's name (in parentheses, may hold spaces): field 3
+    // on; minflt is field 10, majflt field 12
+    let fields: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
+    let minor: u64 = fields.get(7)?.parse().ok()?;
+    let major: u64 = fields.get(9)?.parse().ok()?;
+    Some(minor + major)
 }
 
 impl ControlHandle {
@@ -1182,6 +1203,18 @@ impl ControlHandle {
     #[must_use]
     pub fn latest(&self) -> Option<Arc<Snapshot>> {
         self.snapshot.lock().ok().and_then(|s| s.clone())
+    }
+    /// Page faults the control thread has taken since its schedule started
+    /// (after its memory was warmed up); read from `/proc` by the caller's
+    /// thread, never by the loop. `None` before the loop runs or off Linux.
+    #[must_use]
+    pub fn page_faults_in_loop(&self) -> Option<u64> {
+        use std::sync::atomic::Ordering;
+        let tid = self.faults.tid.load(Ordering::Acquire);
+        if tid == 0 {
+            return None;
+        }
+        Some(thread_page_faults(tid)?.saturating_sub(self.faults.at_start.load(Ordering::Acquire)))
     }
 }
 
@@ -1315,6 +1348,40 @@ pub fn keep_off_control_cpu() {
     let _ = rustix::thread::sched_setaffinity(None, &set);
 }
 
+/// Heap touched and given back to this thread's allocator before the loop
+/// starts, more than the loop holds at once (its snapshots, log lines and
+/// records: well under 1 MiB).
+const WARM_HEAP_BYTES: usize = 8 << 20;
+/// Stack touched before the loop starts (of the thread's 2 MiB).
+const WARM_STACK_BYTES: usize = 256 << 10;
+
+/// Touches heap and stack the control loop will use, so that its iterations
+/// do not take first-touch page faults. The heap blocks are freed to the
+/// allocator, which keeps them for this thread: the console asks mimalloc
+/// never to give freed memory back to the system and to use no huge pages
+/// (`MIMALLOC_PURGE_DELAY`, `MIMALLOC_ALLOW_THP`, set in `main`).
+fn warm_up_memory() {
+    let sizes = [64usize, 256, 1 << 10, 4 << 10, 16 << 10, 64 << 10, 256 << 10];
+    let per_size = WARM_HEAP_BYTES / sizes.len();
+    let mut blocks: Vec<Vec<u8>> = Vec::new();
+    for size in sizes {
+        // filled, not zeroed: zeroed memory may be handed out untouched
+        blocks.extend((0..per_size / size).map(|_| vec![1u8; size]));
+    }
+    std::hint::black_box(&blocks);
+    drop(blocks);
+    touch_stack();
+}
+
+#[inline(never)]
+fn touch_stack() {
+    let mut stack = [0u8; WARM_STACK_BYTES];
+    for i in (0..stack.len()).step_by(4096) {
+        stack[i] = 1;
+    }
+    std::hint::black_box(&stack);
+}
+
 /// A word for the operator when this computer is a virtual machine (the
 /// processor's `hypervisor` flag): its host can take a processor away for
 /// milliseconds, and an iteration caught by that overruns.
@@ -1348,7 +1415,8 @@ pub fn spawn(mut controller: Controller, mut pollers: Vec<Box<dyn InputPoller>>,
     let (tx, rx) = std::sync::mpsc::sync_channel::<(u64, Intent)>(64);
     let shared: SharedSnapshot = Arc::new(Mutex::new(None));
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let (shared2, stop2) = (shared.clone(), stop.clone());
+    let faults = Arc::new(LoopFaults::default());
+    let (shared2, stop2, faults2) = (shared.clone(), stop.clone(), faults.clone());
     let period = Duration::from_secs_f64(1.0 / controller.cfg.rate_hz.max(1.0));
     let thread = std::thread::Builder::new()
         .name("control".into())
@@ -1371,9 +1439,16 @@ pub fn spawn(mut controller: Controller, mut pollers: Vec<Box<dyn InputPoller>>,
                 controller.say(0, Severity::Info, note);
             }
 
-            // one snapshot before the schedule starts: the first one's
-            // allocations and page faults took ~6 ms, an overrun at 0 s
+            // Memory touched for the first time costs a page fault, and in a
+            // virtual machine whose host hands out fresh memory on demand one
+            // such fault took 6 ms (traced). Touch now what the loop will use.
+            warm_up_memory();
             drop(controller.snapshot(0));
+            let tid = rustix::thread::gettid().as_raw_pid();
+            if let Some(n) = thread_page_faults(tid) {
+                faults2.at_start.store(n, std::sync::atomic::Ordering::Release);
+                faults2.tid.store(tid, std::sync::atomic::Ordering::Release);
+            }
             let mut next = Instant::now();
             let mut last_publish_us = 0u64;
             while !stop2.load(std::sync::atomic::Ordering::Relaxed) {
@@ -1444,6 +1519,7 @@ pub fn spawn(mut controller: Controller, mut pollers: Vec<Box<dyn InputPoller>>,
         snapshot: shared,
         start,
         stop,
+        faults,
         thread: Some(thread),
     }
 }

@@ -130,6 +130,7 @@ pub fn run(args: DemoArgs) -> ExitCode {
     }
     let ran_s = start.elapsed().as_secs_f64();
     let snap = handle.latest();
+    let page_faults = handle.page_faults_in_loop();
     drop(handle);
     let recording = recorder.map(|r| {
         let path = r.path().display().to_string();
@@ -154,6 +155,7 @@ pub fn run(args: DemoArgs) -> ExitCode {
         "jitter_us": { "p50": st.jitter_p50_us, "p99": st.jitter_p99_us, "max": st.jitter_max_us },
         "overruns": st.overruns,
         "late_ticks": st.late_ticks,
+        "control_thread_page_faults": page_faults,
         "work_us": { "p99": st.work_p99_us, "max": st.work_max_us },
         "input_to_command_us": { "p50": st.latency_p50_us, "p99": st.latency_p99_us, "max": st.latency_max_us },
         "drives_enabled": s.device.enabled,

@@ -61,47 +61,64 @@ enum Command {
     Calibrate(dissector_console::calibration::CalibrateArgs),
 }
 
-/// Mesa and the X libraries allocate with glibc's malloc, which by default
-/// hands the top of its heap back after each large free and takes it again
-/// the next frame: ~55 000 page faults a second with the screen on, each with
-/// TLB flushes that reach the control thread's processor too (and on a
-/// virtual machine, exits to the host). With heap trimming off the console
-/// saw ~150 a second, the screen ran at 54 fps instead of 40-48 and the
-/// control loop's jitter p99 halved. glibc reads these settings only when a
-/// program starts, so the console starts itself again, once, with them.
+/// Both allocators of the console are told to keep the memory they have
+/// touched instead of handing it back to the system after each free:
+///
+/// - Mesa and the X libraries allocate with glibc's malloc, which by default
+///   hands the top of its heap back after each large free and takes it again
+///   the next frame: ~55 000 page faults a second with the screen on, each
+///   with TLB flushes that reach the control thread's processor too (and on
+///   a virtual machine, exits to the host). With heap trimming off the
+///   console saw ~150 a second, the screen ran at 54 fps instead of 40-48
+///   and the control loop's jitter p99 halved.
+/// - Our own code allocates with mimalloc, which gives freed pages back
+///   after 10 ms and backs its segments with transparent huge pages: the
+///   control thread touching such memory takes a page fault, and in this
+///   virtual machine a huge page's first touch was traced taking 6-8 ms
+///   (the host backing 2 MiB on demand): an overrun. Purging off, huge
+///   pages off (a 4 KiB page's fault took ~9 µs) and the loop's memory
+///   touched before it starts (`control::warm_up_memory`): 90 headless runs
+///   of 2 s had 2 overruns; before, 13 in 30.
+///
+/// Both read their settings only when a program starts, so the console
+/// starts itself again, once, with them.
 #[cfg(target_os = "linux")]
-fn keep_glibc_heap() {
+fn keep_heaps() {
     use std::os::unix::process::CommandExt;
     const TUNABLES: &str = "glibc.malloc.trim_threshold=268435456:glibc.malloc.mmap_threshold=33554432";
+    const MIMALLOC: [(&str, &str); 2] = [("MIMALLOC_PURGE_DELAY", "-1"), ("MIMALLOC_ALLOW_THP", "0")];
     let current = std::env::var("GLIBC_TUNABLES").unwrap_or_default();
-    if current.contains("glibc.malloc.trim_threshold") {
+    let glibc_set = current.contains("glibc.malloc.trim_threshold");
+    let mimalloc_unset: Vec<_> = MIMALLOC.iter().filter(|(k, _)| std::env::var_os(k).is_none()).collect();
+    if glibc_set && mimalloc_unset.is_empty() {
         return; // set already (by us, or by whoever started us)
     }
     let Ok(exe) = std::env::current_exe() else { return };
-    let value = if current.is_empty() {
-        TUNABLES.to_owned()
-    } else {
-        format!("{current}:{TUNABLES}")
+    let tunables = match (glibc_set, current.is_empty()) {
+        (true, _) => current,
+        (false, true) => TUNABLES.to_owned(),
+        (false, false) => format!("{current}:{TUNABLES}"),
     };
+    let mut command = std::process::Command::new(&exe);
     let mut args = std::env::args_os();
     let arg0 = args.next().unwrap_or_else(|| exe.clone().into_os_string());
+    command.arg0(arg0).args(args).env("GLIBC_TUNABLES", tunables);
+    for (k, v) in mimalloc_unset {
+        command.env(k, v);
+    }
     // returns only if the new start failed: then run on as we are
-    let err = std::process::Command::new(&exe)
-        .arg0(arg0)
-        .args(args)
-        .env("GLIBC_TUNABLES", value)
-        .exec();
-    eprintln!("dissector-console: could not restart with glibc's heap kept ({err}); running on");
+    let err = command.exec();
+    eprintln!("dissector-console: could not restart with the heaps kept ({err}); running on");
 }
 
 #[cfg(not(target_os = "linux"))]
-fn keep_glibc_heap() {}
+fn keep_heaps() {}
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     // the screen and the headless demo run the real-time loop
     if matches!(cli.command, None | Some(Command::Demo(_))) {
-        keep_glibc_heap();
+        keep_heaps();
     }
     match cli.command {
         Some(Command::Kin(args)) => kin::run(args),

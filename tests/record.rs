@@ -2,7 +2,7 @@
 //! Python package; `make test` installs it): channels, schemas, message
 //! counts, monotonic times; and a recorder killed with SIGKILL leaves a file
 //! that reader opens, missing at most the last second; one ended by SIGTERM
-//! is finished (its summary written).
+//! is finished (its summary written), as is one whose display vanishes.
 
 use std::path::Path;
 use std::process::Command;
@@ -151,5 +151,50 @@ fn a_session_ended_by_sigterm_finishes_its_recording() {
         "the summary counts every message: {r}"
     );
     assert_eq!(count_all(&r["channels"]), written);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The console window under Xvfb, whose X server is killed 6 s in: the
+/// console ends the session (the control loop stopped), finishes its
+/// recording, says what happened in one plain message and exits with 1.
+#[cfg(target_os = "linux")]
+#[test]
+fn a_display_that_vanishes_ends_the_session_with_its_recording_finished() {
+    if Command::new("xvfb-run").arg("--help").output().is_err() {
+        panic!("xvfb-run is missing (make test installs it: scripts/ensure-deps.sh)");
+    }
+    let dir = tmp("display");
+    let runtime = dir.join("xdg");
+    std::fs::create_dir_all(&runtime).unwrap();
+    // the X server's pid is in its lock file
+    let script = format!(
+        "'{}' --demo --record-dir '{}' & P=$!; sleep 6; kill $(cat /tmp/.X${{DISPLAY#:}}-lock); wait $P; echo \"exit=$?\"",
+        bin(),
+        dir.display()
+    );
+    let out = Command::new("xvfb-run")
+        .args(["-a", "-s", "-screen 0 1280x800x24 -nolisten tcp", "sh", "-c", &script])
+        .env("XDG_RUNTIME_DIR", &runtime)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stdout.contains("exit=1"), "the console exits with 1: {stdout} {stderr}");
+    assert!(stderr.contains("the window system failed under the console window"), "{stderr}");
+    assert!(!stderr.contains("panicked"), "said in plain words, no panic message: {stderr}");
+    let written: u64 = stderr
+        .lines()
+        .find_map(|l| l.strip_prefix("dissector-console: ")?.split_once(" messages recorded in ")?.0.parse().ok())
+        .unwrap_or_else(|| panic!("the recording was finished: {stderr}"));
+    let path = std::fs::read_dir(&dir)
+        .unwrap()
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .find(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .expect("a recording");
+    let r = read(&path);
+    assert!(r["error"].is_null(), "{r}");
+    assert_eq!(r["summary_message_count"].as_u64(), Some(written), "{r}");
+    assert!(written > 1000, "the session ran: {written} messages");
     let _ = std::fs::remove_dir_all(&dir);
 }

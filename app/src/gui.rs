@@ -783,8 +783,7 @@ pub fn run_replay(path: &std::path::Path) -> ExitCode {
         ..eframe::NativeOptions::default()
     };
     let stop = crate::signals::StopRequest::install();
-    let result = eframe::run_native(
-        "dissector-console",
+    let result = run_window(
         native,
         Box::new(move |cc| {
             let start = Instant::now();
@@ -801,10 +800,78 @@ pub fn run_replay(path: &std::path::Path) -> ExitCode {
             Ok(Box::new(app))
         }),
     );
+    window_exit(result)
+}
+
+/// How the window's event loop ended, when not by closing it.
+enum WindowEnd {
+    /// It could not start (no display, no adapter).
+    NotOpened(eframe::Error),
+    /// The window system failed under it: winit unwraps its X11 requests,
+    /// so an X server going away panics inside the event loop.
+    Failed(String),
+}
+
+thread_local! {
+    /// Set while this thread runs the window's event loop.
+    static IN_WINDOW: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+/// The message of a panic caught in the window's event loop.
+static WINDOW_PANIC: std::sync::Mutex<Option<String>> = std::sync::Mutex::new(None);
+
+/// Runs the window's event loop. A panic inside it is caught and said once,
+/// in plain words ([`window_exit`]), after what follows the window still
+/// ran: the control loop stopped (its handle is dropped with the app) and
+/// the recording finished. A panic of any other thread is reported as
+/// before.
+fn run_window(native: eframe::NativeOptions, create: eframe::AppCreator<'_>) -> Result<(), WindowEnd> {
+    static HOOK: std::sync::Once = std::sync::Once::new();
+    HOOK.call_once(|| {
+        let default = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if IN_WINDOW.with(std::cell::Cell::get) {
+                let what = info
+                    .payload()
+                    .downcast_ref::<&str>()
+                    .map(|s| (*s).to_owned())
+                    .or_else(|| info.payload().downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "no message".into());
+                let at = info.location().map_or(String::new(), |l| format!(" at {}:{}", l.file(), l.line()));
+                if let Ok(mut slot) = WINDOW_PANIC.lock() {
+                    *slot = Some(format!("{what}{at}"));
+                }
+            } else {
+                default(info);
+            }
+        }));
+    });
+    IN_WINDOW.with(|w| w.set(true));
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        eframe::run_native("dissector-console", native, create)
+    }));
+    IN_WINDOW.with(|w| w.set(false));
+    match result {
+        Ok(Ok(())) => Ok(()),
+        Ok(Err(e)) => Err(WindowEnd::NotOpened(e)),
+        Err(_) => {
+            let what = WINDOW_PANIC.lock().ok().and_then(|mut m| m.take());
+            Err(WindowEnd::Failed(what.unwrap_or_else(|| "no message".into())))
+        }
+    }
+}
+
+fn window_exit(result: Result<(), WindowEnd>) -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
+        Err(WindowEnd::NotOpened(e)) => {
             eprintln!("dissector-console: cannot open the console window: {e}");
+            ExitCode::from(1)
+        }
+        Err(WindowEnd::Failed(what)) => {
+            eprintln!(
+                "dissector-console: the window system failed under the console window (the display went away?); \
+                 the control loop was stopped. Details: {what}"
+            );
             ExitCode::from(1)
         }
     }
@@ -913,8 +980,7 @@ pub fn run(opts: Options) -> ExitCode {
         ..eframe::NativeOptions::default()
     };
     let stop = crate::signals::StopRequest::install();
-    let result = eframe::run_native(
-        "dissector-console",
+    let result = run_window(
         native,
         Box::new(move |cc| {
             // the renderer's threads exist by now and keep every processor
@@ -935,11 +1001,5 @@ pub fn run(opts: Options) -> ExitCode {
             Err(e) => eprintln!("dissector-console: {e}"),
         }
     }
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("dissector-console: cannot open the console window: {e}");
-            ExitCode::from(1)
-        }
-    }
+    window_exit(result)
 }

@@ -51,6 +51,8 @@ pub fn spawn_input_thread<D: BlockingInput>(
 ) -> std::io::Result<ThreadedPoller> {
     let (tx, rx) = std::sync::mpsc::sync_channel::<InputMsg>(256);
     std::thread::Builder::new().name(name.into()).spawn(move || {
+        // off the control thread's processor, as the screen's thread is
+        crate::control::keep_off_control_cpu();
         let mut sent: Option<Option<InputSample>> = None;
         let mut sent_us = 0u64;
         loop {

@@ -1529,6 +1529,21 @@ mod tests {
     use super::*;
     use crate::demo::demo_device;
 
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn a_threads_page_faults_are_read_and_count_memory_touched_for_the_first_time() {
+        let tid = rustix::thread::gettid().as_raw_pid();
+        let before = thread_page_faults(tid).expect("read from /proc");
+        // 4 MiB, filled: a fresh mapping (the test's allocator maps
+        // allocations this large), 1024 pages of 4 KiB touched
+        let block = vec![1u8; 4 << 20];
+        std::hint::black_box(&block);
+        let after = thread_page_faults(tid).unwrap();
+        eprintln!("page faults {before} -> {after}");
+        assert!(after >= before + 2, "{before} -> {after}");
+        assert_eq!(thread_page_faults(0), None, "no thread 0");
+    }
+
     #[test]
     fn the_loop_catches_up_after_a_late_wake_up_and_gives_up_a_long_stall() {
         let ms = Duration::from_millis;

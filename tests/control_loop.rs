@@ -25,7 +25,9 @@ fn headless(seconds: &str, env: &[(&str, &str)]) -> serde_json::Value {
 #[test]
 fn the_control_thread_takes_almost_no_page_faults_once_running() {
     let doc = headless("3", &[]);
-    let faults = doc["control_thread_page_faults"].as_u64().expect("the loop's page faults are reported");
+    let faults = doc["control_thread_page_faults"]
+        .as_u64()
+        .expect("the loop's page faults are reported");
     eprintln!("control thread page faults in 3 s: {faults}");
     assert!(faults <= 50, "{faults} page faults on the control thread in 3 s");
     // the same with mimalloc's default purging: the figure sees it

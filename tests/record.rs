@@ -184,7 +184,13 @@ fn a_display_that_vanishes_ends_the_session_with_its_recording_finished() {
     assert!(!stderr.contains("panicked"), "said in plain words, no panic message: {stderr}");
     let written: u64 = stderr
         .lines()
-        .find_map(|l| l.strip_prefix("dissector-console: ")?.split_once(" messages recorded in ")?.0.parse().ok())
+        .find_map(|l| {
+            l.strip_prefix("dissector-console: ")?
+                .split_once(" messages recorded in ")?
+                .0
+                .parse()
+                .ok()
+        })
         .unwrap_or_else(|| panic!("the recording was finished: {stderr}"));
     let path = std::fs::read_dir(&dir)
         .unwrap()

@@ -1325,12 +1325,18 @@ fn control_cpu() -> Option<usize> {
     (n >= 2).then(|| n - 1)
 }
 
+/// Lets the calling thread run on `cpus` only.
+fn run_on(cpus: impl IntoIterator<Item = usize>) -> Result<(), String> {
+    let mut set = rustix::thread::CpuSet::new();
+    for c in cpus {
+        set.set(c);
+    }
+    rustix::thread::sched_setaffinity(None, &set).map_err(|e| e.to_string())
+}
+
 /// Pins the calling thread to the control thread's processor.
 fn pin_to_control_cpu() -> Result<(), String> {
-    let Some(cpu) = control_cpu() else { return Ok(()) };
-    let mut set = rustix::thread::CpuSet::new();
-    set.set(cpu);
-    rustix::thread::sched_setaffinity(None, &set).map_err(|e| e.to_string())
+    control_cpu().map_or(Ok(()), |cpu| run_on([cpu]))
 }
 
 /// Keeps the calling thread (the screen's) off the control thread's
@@ -1340,12 +1346,9 @@ fn pin_to_control_cpu() -> Result<(), String> {
 /// in which a real-time thread waiting for that processor cannot run.
 /// Threads created before the call (the rasteriser's) keep every processor.
 pub fn keep_off_control_cpu() {
-    let Some(cpu) = control_cpu() else { return };
-    let mut set = rustix::thread::CpuSet::new();
-    for c in 0..cpu {
-        set.set(c);
+    if let Some(cpu) = control_cpu() {
+        let _ = run_on(0..cpu);
     }
-    let _ = rustix::thread::sched_setaffinity(None, &set);
 }
 
 /// Heap touched and given back to this thread's allocator before the loop

@@ -940,7 +940,11 @@ pub fn run(opts: Options) -> ExitCode {
             }
         }
     });
-    let mut pollers: Vec<Box<dyn control::InputPoller>> = crate::input::gamepad_poller(opts.device.gamepad.clone(), move || start.elapsed().as_micros() as u64)
+    // the control loop's clock: the gamepad's samples, the video's frames
+    let clock: crate::video::Clock = Arc::new(move || start.elapsed().as_micros() as u64);
+    let gamepad_clock = clock.clone();
+    let mut pollers: Vec<Box<dyn control::InputPoller>> =
+        crate::input::gamepad_poller(opts.device.gamepad.clone(), move || gamepad_clock())
             .into_iter()
             .collect();
     if let Some(j) = &opts.device.joystick {
@@ -953,7 +957,6 @@ pub fn run(opts: Options) -> ExitCode {
         }
     }
     let handle = control::spawn(controller, pollers, start);
-    let clock: crate::video::Clock = Arc::new(move || start.elapsed().as_micros() as u64);
     let video = opts.device.video.clone();
     let title = if demo {
         "dissector-console — demo (simulated unit)".to_owned()

@@ -358,7 +358,10 @@ mod tests {
         assert!(s.is_some());
         let (s, lines) = poll_until(&mut p, |s| s.is_none());
         assert_eq!(s, None);
-        assert!(lines.iter().any(|l| l.contains("test pad reader stopped: motion stopped")), "{lines:?}");
+        assert!(
+            lines.iter().any(|l| l.contains("test pad reader stopped: motion stopped")),
+            "{lines:?}"
+        );
         let mut more = Vec::new();
         for _ in 0..3 {
             assert_eq!(p.poll(0, &mut |_, text| more.push(text)), None);

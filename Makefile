@@ -1,6 +1,6 @@
 # The two commands of the README. Each first checks for the system packages
 # the build needs and installs what is missing.
-.PHONY: run test bench deps rtcheck
+.PHONY: run test bench deps rtcheck imports
 
 deps:
 	@bash scripts/ensure-deps.sh
@@ -22,3 +22,8 @@ bench: deps
 # of cyclictest on the control thread's processor at the loop's period.
 rtcheck:
 	@bash scripts/rtcheck.sh 60 1000
+
+# The import graph of app/src by folder, checked against its layers
+# (tests/architecture.rs: no circle, nothing imported upward).
+imports:
+	cargo test --locked -p dissector-console --test architecture -- --nocapture

@@ -47,15 +47,17 @@ fn headless_calibration_reports_recovered_beside_true_offsets() {
     let motors = r["motors"].as_array().unwrap();
     assert_eq!(motors.len(), 6);
     for m in motors {
-        assert!(m["recovered_zero_counts"].is_number() && m["true_zero_counts"].is_number(), "{m}");
+        assert!(
+            m["recovered_zero_angle_counts"].is_number() && m["true_zero_angle_counts"].is_number(),
+            "{m}"
+        );
+        assert_eq!(m["sign"].as_f64(), m["true_direction"].as_f64(), "{m}");
     }
     assert_eq!(r["steps_passed"].as_array().unwrap().len(), 5);
     let file = CalibrationFile::from_toml_str("out", &std::fs::read_to_string(&out).unwrap()).unwrap();
     assert_eq!(file.unit_serial, "SIM-0011");
-    assert_eq!(
-        file.motors[2].zero_offset_counts,
-        motors[2]["recovered_zero_counts"].as_f64().unwrap()
-    );
+    // (JSON keeps ~15 significant digits)
+    assert!((file.motors[2].zero_angle_counts - motors[2]["recovered_zero_angle_counts"].as_f64().unwrap()).abs() < 1e-9);
     // an injected fault: exit 1, the step and the reason in the JSON
     let o = Command::new(bin())
         .args(["calibrate", "--sim", "--seed", "11", "--fault", "hall-missing:1"])
@@ -63,12 +65,13 @@ fn headless_calibration_reports_recovered_beside_true_offsets() {
         .unwrap();
     assert_eq!(o.status.code(), Some(1));
     let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    assert_eq!(r["failed"]["step"], "Hall origins", "{r}");
+    // the unit itself sees the unplugged input as soon as its drives are on
+    assert_eq!(r["failed"]["step"], "Encoders", "{r}");
     assert!(
         r["failed"]["reason"]
             .as_str()
             .unwrap()
-            .contains("distal translation hall sensor shows no field"),
+            .contains("no hall signal on the distal translation axis"),
         "{r}"
     );
     let _ = std::fs::remove_dir_all(&dir);
@@ -113,5 +116,48 @@ fn a_save_killed_halfway_leaves_the_previous_calibration_intact() {
     calibrate(6, &out);
     let after = std::fs::read_to_string(&out).unwrap();
     assert_eq!(CalibrationFile::from_toml_str("after", &after).unwrap().unit_serial, "SIM-0006");
+    // and leaves nothing of the killed one behind
+    assert!(!tmp_file.exists(), "the killed save's temporary file is removed");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_misjudged_mark_an_impossible_eye_and_a_file_that_is_not_one_are_refused() {
+    // 30° off the mark: the verification refuses it, exit 1, nothing saved
+    let dir = tmp("eye");
+    let out = dir.join("u.toml");
+    let o = Command::new(bin())
+        .args(["calibrate", "--sim", "--seed", "3", "--eye-error-deg", "30", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(r["failed"]["step"], "Verification", "{r}");
+    assert!(r["failed"]["reason"].as_str().unwrap().contains("not on the handle mark"), "{r}");
+    assert!(!out.exists());
+    // no number, or no eye
+    for bad in ["nan", "inf", "90"] {
+        let o = Command::new(bin())
+            .args(["calibrate", "--sim", "--eye-error-deg", bad])
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(2), "{bad}");
+        assert!(String::from_utf8_lossy(&o.stderr).contains("--eye-error-deg"), "{bad}");
+    }
+    // --out a FIFO: refused, the FIFO left, the results printed all the same
+    let fifo = dir.join("pipe");
+    assert!(Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    let o = Command::new(bin())
+        .args(["calibrate", "--sim", "--seed", "3", "--out"])
+        .arg(&fifo)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).expect("the results, printed");
+    assert!(r["save_error"].as_str().unwrap().contains("not a regular file"), "{r}");
+    assert_eq!(r["motors"].as_array().unwrap().len(), 6);
+    use std::os::unix::fs::FileTypeExt;
+    assert!(std::fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo());
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -18,9 +18,9 @@ fn headless(seconds: &str, env: &[(&str, &str)]) -> serde_json::Value {
 /// control: on a virtual machine one first touch of a huge page took 6-8
 /// ms. The loop's memory is touched before its schedule starts and the
 /// allocator keeps it: what faults remain are the first runs of code
-/// (10-17 in a release run, 32-35 in a debug one). With mimalloc purging
-/// freed memory after 10 ms, as it does by default, the same runs took
-/// 52-100 and 66-133.
+/// (10-17 in a release run, 17-32 in a debug one, 3 s after homing). With
+/// mimalloc purging freed memory after 10 ms, as it does by default, many
+/// more.
 #[cfg(target_os = "linux")]
 #[test]
 fn the_control_thread_takes_almost_no_page_faults_once_running() {
@@ -30,9 +30,15 @@ fn the_control_thread_takes_almost_no_page_faults_once_running() {
         .expect("the loop's page faults are reported");
     eprintln!("control thread page faults in 3 s: {faults}");
     assert!(faults <= 50, "{faults} page faults on the control thread in 3 s");
-    // the same with mimalloc's default purging: the figure sees it
+    // the same with mimalloc's default purging: the figure sees it (over
+    // the whole run, homing included: 52-54 kept, 200-240 purging in a
+    // debug run; after homing alone the difference, 17-32 against 39-47,
+    // is too close to tell two runs apart)
+    let total = |d: &serde_json::Value| {
+        d["control_thread_page_faults"].as_u64().unwrap() + d["control_thread_page_faults_while_homing"].as_u64().unwrap()
+    };
     let purging = headless("3", &[("MIMALLOC_PURGE_DELAY", "10")]);
-    let with_purging = purging["control_thread_page_faults"].as_u64().unwrap();
-    eprintln!("the same with mimalloc's purging: {with_purging}");
-    assert!(with_purging >= faults + 15, "purging: {with_purging}, kept: {faults}");
+    let (kept, with_purging) = (total(&doc), total(&purging));
+    eprintln!("whole run: {kept} kept, {with_purging} with mimalloc's purging");
+    assert!(with_purging >= 2 * kept, "purging: {with_purging}, kept: {kept}");
 }

@@ -3,8 +3,9 @@
 //! phantom's own ray cast pixel by pixel, each branch opening appears where
 //! the geometry puts it, and the lit image shows the clot and the falloff.
 
-use dissector_console::endoscope::{EndoscopeRenderer, EndoscopeSettings, Output};
-use dissector_console::scene::read_rgba;
+use dissector_console::config::video::EndoscopeSettings;
+use dissector_console::ui::endoscope::{EndoscopeRenderer, Output};
+use dissector_console::ui::gpu::read_rgba;
 use dissector_core::phantom::{Phantom, Surface};
 use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 

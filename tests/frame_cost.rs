@@ -5,9 +5,10 @@
 //! A benchmark, not a check (ignored):
 //! `cargo test --release -p dissector-console --test frame_cost -- --ignored --nocapture --test-threads 1`
 
-use dissector_console::control::{ControlConfig, Controller, SteppedControl};
-use dissector_console::demo::demo_device;
-use dissector_console::gui::ConsoleApp;
+use dissector_console::control::controller::{ControlConfig, Controller};
+use dissector_console::control::stepped::{SteppedControl, tick_until_homed};
+use dissector_console::ui::app::ConsoleApp;
+use dissector_console::unit::open::demo_device;
 use dissector_core::Robot;
 use egui_kittest::Harness;
 use std::sync::Arc;
@@ -18,13 +19,14 @@ use std::time::Instant;
 #[ignore = "benchmark: prints milliseconds per frame"]
 fn milliseconds_per_console_frame() {
     let robot = Robot::default();
-    let control = SteppedControl::new(
-        Controller::new(demo_device(robot.clone(), 3), ControlConfig::default(), true),
-        10_000,
-    );
+    // homed before the screen opens, as every demo power-up is
+    let mut c = Controller::new(demo_device(robot.clone(), 3), ControlConfig::default(), true);
+    let mut t = 0;
+    assert!(tick_until_homed(&mut c, &mut t, 30_000_000));
+    let control = SteppedControl::starting_at(c, t, 10_000);
     // 40 ms of video clock per frame: every frame draws a new endoscope image
     let now = Arc::new(AtomicU64::new(0));
-    let clock: dissector_console::video::Clock = {
+    let clock: dissector_console::video::feed::Clock = {
         let now = now.clone();
         Arc::new(move || now.fetch_add(40_000, Ordering::SeqCst))
     };

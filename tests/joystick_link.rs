@@ -103,3 +103,75 @@ fn a_bad_key_or_line_is_reported() {
     assert_eq!(status.code(), Some(1));
     assert!(err.contains("line 1") && err.contains("middle"), "{err}");
 }
+
+/// The console's joystick input on a free loopback port, its counter kept in `counter_file`.
+fn console_joystick(counter_file: &std::path::Path, port: u16) -> dissector_console::input::joystick::JoystickInput {
+    let cfg = dissector_console::config::JoystickConfig {
+        listen: format!("127.0.0.1:{port}").parse().unwrap(),
+        device_id: 7,
+        pairing_key: PairingKey::from_hex(KEY).unwrap(),
+        counter_file: counter_file.to_owned(),
+    };
+    let start = Instant::now();
+    dissector_console::input::joystick::JoystickInput::bind(&cfg, move || start.elapsed().as_micros() as u64).unwrap()
+}
+
+/// Takes what arrived for about 100 ms.
+fn take(input: &mut dissector_console::input::joystick::JoystickInput) {
+    use dissector_console::input::thread::BlockingInput;
+    for _ in 0..20 {
+        input.wait(Duration::from_millis(5), &mut |_, _| {});
+    }
+}
+
+#[test]
+fn packets_recorded_before_a_console_restart_are_refused_after_it() {
+    use dissector_device::joystick::{JoystickState, encode};
+    let dir = std::env::temp_dir().join(format!("dissector-joy-restart-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let counter_file = dir.join("joystick-7.counter");
+    let key = PairingKey::from_hex(KEY).unwrap();
+    let state = JoystickState {
+        x: 0.5,
+        y: 0.0,
+        segment: SegmentSwitch::Distal,
+        buttons: button::DEADMAN,
+    };
+    // a free port, for both runs of the console
+    let port = std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let sender = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let to = format!("127.0.0.1:{port}");
+    // the first console takes 200 packets; an eavesdropper records them
+    let recorded: Vec<[u8; 38]> = (0..200).map(|k| encode(&key, 7, 1_000_000 + k, &state)).collect();
+    let mut first = console_joystick(&counter_file, port);
+    for p in &recorded {
+        sender.send_to(p, &to).unwrap();
+    }
+    take(&mut first);
+    assert_eq!(first.rejected(), 0, "every live packet taken");
+    drop(first);
+    // the console restarts; the recording is played back: every packet refused
+    let mut second = console_joystick(&counter_file, port);
+    for p in &recorded {
+        sender.send_to(p, &to).unwrap();
+    }
+    take(&mut second);
+    assert_eq!(second.rejected(), 200, "all 200 replayed packets refused after the restart");
+    {
+        use dissector_console::input::thread::BlockingInput;
+        assert_eq!(second.wait(Duration::from_millis(5), &mut |_, _| {}), None, "no input from them");
+    }
+    // the joystick itself goes on, its counter growing: taken
+    sender.send_to(&encode(&key, 7, 1_000_200, &state), &to).unwrap();
+    {
+        use dissector_console::input::thread::BlockingInput;
+        let mut got = None;
+        for _ in 0..20 {
+            got = got.or(second.wait(Duration::from_millis(5), &mut |_, _| {}));
+        }
+        assert!(got.is_some_and(|s| s.deadman), "the live packet is taken");
+    }
+    assert_eq!(second.rejected(), 200);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -58,9 +58,13 @@ fn a_headless_demo_recording_reads_back_with_every_channel() {
         assert!(ch[topic]["count"].as_u64().unwrap() > 0, "{topic}");
     }
     assert_eq!(r["schemas"]["dissector.ControlTick"], "jsonschema");
-    // a tick a millisecond for two seconds, give or take the start
+    // a tick a millisecond from the start: homing, then two seconds
     let ticks = ch["/control/tick"]["count"].as_u64().unwrap();
-    assert!((1500..=2100).contains(&ticks), "{ticks} ticks");
+    let ran_ms = doc["ran_s"].as_f64().unwrap() * 1000.0;
+    assert!(
+        (ticks as f64) > 0.75 * ran_ms && (ticks as f64) < 1.05 * ran_ms,
+        "{ticks} ticks in {ran_ms} ms"
+    );
     assert_eq!(
         doc["recording"]["messages"].as_u64().unwrap(),
         count_all(ch),
@@ -69,7 +73,7 @@ fn a_headless_demo_recording_reads_back_with_every_channel() {
     assert_eq!(r["metadata"]["session"]["unit_serial"], "SIM-DEMO");
     // the second half is in tip mode: those ticks carry the IK's status and
     // timing, the segment-mode ones none
-    let ticks: Vec<serde_json::Value> = dissector_console::record::read_messages(&path)
+    let ticks: Vec<serde_json::Value> = dissector_console::session::read::read_messages(&path)
         .unwrap()
         .into_iter()
         .filter(|(topic, _, _)| topic == "/control/tick")

@@ -2,7 +2,9 @@
 //! validates with naga, and wgpu on the software rasteriser draws the tube
 //! where the camera says it is.
 
-use dissector_console::scene::{self, OrbitCamera, Scene, SceneRenderer};
+use dissector_console::ui::gpu::read_rgba;
+use dissector_console::ui::scene::{self, OrbitCamera, Scene};
+use dissector_console::ui::scene_renderer::{SceneRenderer, sample_count};
 use dissector_core::kinematics::Section;
 use dissector_core::{Joints, Robot};
 use nalgebra::Point3;
@@ -61,11 +63,11 @@ fn the_tube_is_drawn_where_the_camera_projects_it() {
     );
     let camera = OrbitCamera::default();
     let size = (320, 240);
-    let mut r = SceneRenderer::new(&device, scene::sample_count(&adapter), None);
+    let mut r = SceneRenderer::new(&device, sample_count(&adapter), None);
     let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor::default());
     r.render(&device, &queue, &mut enc, &scene, &camera, size);
     queue.submit([enc.finish()]);
-    let (w, h, px) = scene::read_rgba(&device, &queue, r.image().unwrap()).unwrap();
+    let (w, h, px) = read_rgba(&device, &queue, r.image().unwrap()).unwrap();
     assert_eq!((w, h), size);
     let at = |x: f64, y: f64| {
         let i = ((y.round() as usize) * w as usize + x.round() as usize) * 4;
@@ -124,7 +126,7 @@ fn the_tube_is_drawn_where_the_camera_projects_it() {
     let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor::default());
     r.render(&device, &queue, &mut enc, &both, &camera, size);
     queue.submit([enc.finish()]);
-    let (_, _, px2) = scene::read_rgba(&device, &queue, r.image().unwrap()).unwrap();
+    let (_, _, px2) = read_rgba(&device, &queue, r.image().unwrap()).unwrap();
     let (x, y) = scene::project(&camera, size, &(near + towards)).unwrap();
     let i = ((y.round() as usize) * w as usize + x.round() as usize) * 4;
     assert!(px2[i] > 60 && px2[i + 2] < 30, "the near tube is in front: {:?}", &px2[i..i + 3]);

@@ -154,3 +154,92 @@ fn a_bad_device_configuration_is_refused_before_any_window() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("/dev/no-such-port"));
 }
+
+/// Distinct telemetry frames the device takes in `window`, ticking it.
+fn frames_in<T: Transport>(dev: &mut Device<T>, start: Instant, window: Duration) -> usize {
+    let mut seen = std::collections::BTreeSet::new();
+    let end = Instant::now() + window;
+    while Instant::now() < end {
+        let s = dev.tick(start.elapsed().as_micros() as u64, None);
+        if let Some(t) = s.telemetry {
+            seen.insert(t.unit_time_us);
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    seen.len()
+}
+
+#[test]
+fn a_second_udp_sender_can_neither_take_nor_stop_a_session() {
+    use dissector_device::protocol::{Command as Cmd, UnitState, encode_command};
+    let port = std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let unit_addr = format!("127.0.0.1:{port}");
+    let _sim = spawn_sim(&["--udp", &unit_addr, "--unit-serial", "SIM-0042"]);
+    let transport = UdpTransport::open("127.0.0.1:0".parse().unwrap(), unit_addr.parse().unwrap()).unwrap();
+    let mut dev = Device::new(
+        Link::with_nonce_seed(transport, LinkTiming::default(), 77),
+        Robot::default(),
+        SupervisorConfig::default(),
+    );
+    let start = Instant::now();
+    assert!(run(&mut dev, start, None, Duration::from_secs(10), |s| s.link
+        == LinkState::Connected
+        && s.telemetry.is_some()));
+    let before = frames_in(&mut dev, start, Duration::from_millis(300));
+    assert!(before > 100, "{before} frames in 0.3 s");
+    // another sender: garbage, an unterminated frame, a valid Hello of its
+    // own, and the console's own Hello replayed
+    let rogue = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    rogue.set_read_timeout(Some(Duration::from_millis(50))).unwrap();
+    for k in 0..50u8 {
+        rogue.send_to(&[k, 1, 2, 3, 0], &unit_addr).unwrap();
+    }
+    let hello = encode_command(0, 0, &Cmd::Hello { nonce: 12345 });
+    rogue.send_to(&hello[..hello.len() - 1], &unit_addr).unwrap();
+    rogue.send_to(&hello, &unit_addr).unwrap();
+    rogue
+        .send_to(&encode_command(0, 0, &Cmd::Hello { nonce: dev.link().nonce() }), &unit_addr)
+        .unwrap();
+    let during = frames_in(&mut dev, start, Duration::from_millis(300));
+    assert!(during * 10 >= before * 8, "telemetry kept flowing: {before} then {during} frames");
+    let mut buf = [0u8; 2048];
+    assert!(rogue.recv_from(&mut buf).is_err(), "the other sender is answered nothing");
+    assert_eq!(dev.snapshot().link, LinkState::Connected);
+    // the console goes, another comes (once the session has lapsed); an old
+    // command of the first session, sent from where the first console was,
+    // is refused
+    let old_session = dev.link().session();
+    assert!(dev.enable());
+    assert!(run(&mut dev, start, None, Duration::from_secs(2), |s| s.unit_state
+        == Some(UnitState::Enabled)));
+    drop(dev);
+    std::thread::sleep(Duration::from_millis(1200));
+    let transport = UdpTransport::open("127.0.0.1:0".parse().unwrap(), unit_addr.parse().unwrap()).unwrap();
+    let mut second = Device::new(
+        Link::new(transport, LinkTiming::default()),
+        Robot::default(),
+        SupervisorConfig::default(),
+    );
+    assert!(run(&mut second, start, None, Duration::from_secs(10), |s| s.link
+        == LinkState::Connected
+        && s.telemetry.is_some()));
+    assert_ne!(second.link().session(), old_session, "a new session");
+    // the first console's silence tripped the unit's watchdog: cleared, drives off
+    assert!(run(&mut second, start, None, Duration::from_secs(1), |s| s.unit_state.is_some()
+        && s.unit_state != Some(UnitState::Enabled)));
+    second.reset();
+    assert!(
+        run(&mut second, start, None, Duration::from_secs(1), |s| s.unit_state
+            == Some(UnitState::Idle)),
+        "{:?}",
+        second.snapshot()
+    );
+    for seq in [5000u16, 6000, 7000] {
+        rogue.send_to(&encode_command(seq, old_session, &Cmd::Enable), &unit_addr).unwrap();
+    }
+    assert!(
+        !run(&mut second, start, None, Duration::from_millis(300), |s| s.unit_state
+            == Some(UnitState::Enabled)),
+        "the old session's Enable is refused"
+    );
+}

@@ -3,12 +3,22 @@
 //! switch, segment selection, deadman, e-stop, and the status strip
 //! reacting to each.
 
-use dissector_console::control::{ControlConfig, Controller, SteppedControl};
-use dissector_console::demo::demo_device;
-use dissector_console::gui::ConsoleApp;
+use dissector_console::control::controller::{ControlConfig, Controller};
+use dissector_console::control::stepped::{SteppedControl, tick_until_homed};
+use dissector_console::ui::app::ConsoleApp;
+use dissector_console::unit::open::demo_device;
 use dissector_core::Robot;
 use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
+
+/// The demo unit, homed (every power-up is, demo mode by itself) before
+/// the screen opens, stepped on 10 ms a frame.
+fn homed_demo(robot: &Robot, cfg: ControlConfig) -> SteppedControl {
+    let mut c = Controller::new(demo_device(robot.clone(), 3), cfg, true);
+    let mut t = 0;
+    assert!(tick_until_homed(&mut c, &mut t, 30_000_000), "the demo unit homes");
+    SteppedControl::starting_at(c, t, 10_000)
+}
 
 fn harness() -> Harness<'static, ConsoleApp> {
     let robot = Robot::default();
@@ -17,7 +27,7 @@ fn harness() -> Harness<'static, ConsoleApp> {
         tour_after_idle_us: None,
         ..ControlConfig::default()
     };
-    let control = SteppedControl::new(Controller::new(demo_device(robot.clone(), 3), cfg, true), 10_000);
+    let control = homed_demo(&robot, cfg);
     let mut h = Harness::builder()
         .with_size(egui::vec2(1280.0, 800.0))
         .build_eframe(move |_cc| ConsoleApp::new(Box::new(control), robot, None));
@@ -114,9 +124,9 @@ struct HangingCamera {
     release: std::sync::mpsc::Receiver<()>,
 }
 
-impl dissector_console::video::FrameSource for HangingCamera {
-    fn open(&mut self) -> Result<(String, Vec<dissector_console::video::CameraMode>), dissector_console::video::VideoError> {
-        let mode = |fps| dissector_console::video::CameraMode {
+impl dissector_console::video::feed::FrameSource for HangingCamera {
+    fn open(&mut self) -> Result<(String, Vec<dissector_console::video::feed::CameraMode>), dissector_console::video::feed::VideoError> {
+        let mode = |fps| dissector_console::video::feed::CameraMode {
             width: 8,
             height: 8,
             fps,
@@ -124,10 +134,10 @@ impl dissector_console::video::FrameSource for HangingCamera {
         };
         Ok(("8x8 30 fps".into(), vec![mode(30), mode(15)]))
     }
-    fn next_frame(&mut self) -> Result<dissector_console::video::RawFrame, dissector_console::video::VideoError> {
+    fn next_frame(&mut self) -> Result<dissector_console::video::feed::RawFrame, dissector_console::video::feed::VideoError> {
         if !self.sent {
             self.sent = true;
-            return Ok(dissector_console::video::RawFrame {
+            return Ok(dissector_console::video::feed::RawFrame {
                 width: 8,
                 height: 8,
                 rgba: vec![90; 8 * 8 * 4],
@@ -136,7 +146,7 @@ impl dissector_console::video::FrameSource for HangingCamera {
         }
         // blocks until the test ends
         let _ = self.release.recv();
-        Err(dissector_console::video::VideoError::Disconnected("test over".into()))
+        Err(dissector_console::video::feed::VideoError::Disconnected("test over".into()))
     }
 }
 
@@ -148,9 +158,9 @@ fn a_stalled_camera_is_reported_while_the_console_stays_responsive() {
         tour_after_idle_us: None,
         ..ControlConfig::default()
     };
-    let control = SteppedControl::new(Controller::new(demo_device(robot.clone(), 3), cfg, true), 10_000);
+    let control = homed_demo(&robot, cfg);
     let now = std::sync::Arc::new(AtomicU64::new(0));
-    let clock: dissector_console::video::Clock = {
+    let clock: dissector_console::video::feed::Clock = {
         let now = now.clone();
         std::sync::Arc::new(move || now.load(Ordering::SeqCst))
     };
@@ -203,7 +213,7 @@ fn recorded_demo(name: &str, seconds: &str) -> (std::path::PathBuf, std::path::P
 
 #[test]
 fn a_recorded_session_replays_with_play_and_pause_and_drives_nothing() {
-    use dissector_console::replay::{Recording, ReplayControl};
+    use dissector_console::session::replay::{Recording, ReplayControl};
     let (dir, path) = recorded_demo("replay", "2");
     let rec = Recording::load(&path).unwrap();
     let (a, b) = rec.span_us();
@@ -238,7 +248,7 @@ fn a_recorded_session_replays_with_play_and_pause_and_drives_nothing() {
 
 #[test]
 fn a_replay_is_validated_against_a_tracker_file_with_a_table_plot_and_export() {
-    use dissector_console::replay::{Recording, ReplayControl};
+    use dissector_console::session::replay::{Recording, ReplayControl};
     use dissector_core::validation::{sample, standard_normal};
     use egui::accesskit::Role;
     let (dir, path) = recorded_demo("replay-val", "4");
@@ -331,7 +341,7 @@ fn uncalibrated(seed: u64, dir: &std::path::Path, fault: Option<dissector_device
         ..ControlConfig::default()
     };
     let mut c = Controller::new(dev, cfg, false);
-    c.set_calibration_source(dissector_console::calibration::CalibrationSource::Dir(dir.to_owned()));
+    c.set_calibration_source(dissector_console::unit::calibrations::CalibrationSource::Dir(dir.to_owned()));
     let control = SteppedControl::new(c, 100_000);
     let mut h = Harness::builder()
         .with_size(egui::vec2(1280.0, 800.0))
@@ -354,6 +364,30 @@ fn until(h: &mut Harness<'_, ConsoleApp>, text: &str, frames: usize) -> bool {
         h.run_steps(1);
     }
     has_text(h, text)
+}
+
+/// Turns and bends the segment being aligned by about `turn_deg` and
+/// `bend_mm`, with the window's coarse and fine buttons.
+fn align(h: &mut Harness<'_, ConsoleApp>, turn_deg: f64, bend_mm: f64) {
+    let mut left = turn_deg;
+    for step in [10.0, 1.0, 0.1] {
+        while left.abs() >= step * 0.5 {
+            let d = step * left.signum();
+            h.get_by_label(&format!("Turn {d:+}°")).click();
+            h.run_steps(2);
+            left -= d;
+        }
+    }
+    let mut left = bend_mm;
+    for step in [0.25, 0.05, 0.01] {
+        while left.abs() >= step * 0.5 {
+            let d = step * left.signum();
+            h.get_by_label(&format!("Bend {d:+} mm")).click();
+            h.run_steps(2);
+            left -= d;
+        }
+    }
+    h.run_steps(10);
 }
 
 #[test]
@@ -391,8 +425,13 @@ fn the_calibration_wizard_steps_through_its_screens_and_unlocks_teleoperation() 
     h.get_by_label("Bend +0.01 mm").click();
     h.run_steps(3);
     assert!(has_text(&h, "turned +1.00°, bent +0.010 mm"), "the jogs are counted");
+    // the operator brings each segment onto the mark, watching it (the
+    // test watches a twin of the simulated unit: the same seed, the same pose)
+    let twin = dissector_device::sim::SimUnit::numbered(9).truth().power_on_joints;
+    align(&mut h, -twin.phi_p_rad.to_degrees() - 1.0, -twin.d_p_mm - 0.01);
     h.get_by_label("Confirm: straight and on the mark").click();
     assert!(until(&mut h, "Straighten the distal segment", 20));
+    align(&mut h, -(twin.phi_p_rad + twin.phi_d_rad).to_degrees(), -twin.d_d_mm);
     h.get_by_label("Confirm: straight and on the mark").click();
     assert!(until(&mut h, "Calibration complete", 200), "verification passes");
     assert!(has_text(&h, "Pose \"straight, at the origins\""));
@@ -410,7 +449,11 @@ fn the_calibration_wizard_steps_through_its_screens_and_unlocks_teleoperation() 
     assert!(h.state().snapshot().unwrap().wizard.is_none());
     h.get_by_label("Enable drives").click();
     h.run_steps(3);
-    assert!(h.state().snapshot().unwrap().device.enabled, "teleoperation allowed now");
+    assert!(
+        h.state().snapshot().unwrap().device.enabled,
+        "teleoperation allowed now: {:#?}",
+        h.state().snapshot().unwrap().log.iter().rev().take(8).collect::<Vec<_>>()
+    );
     // a console started again finds the file
     drop(h);
     let h = uncalibrated(9, &dir, None);

@@ -4,7 +4,7 @@
 //! with known noise. The report recovers the frame and the shift, and its
 //! RMSE is the injected noise within 10 %.
 
-use dissector_console::validate_cmd::model_track;
+use dissector_console::session::validation::model_track;
 use dissector_core::Robot;
 use dissector_core::validation::{sample, standard_normal};
 use nalgebra::{Isometry3, Vector3};

@@ -2,7 +2,8 @@
 //! stalled or vanished source gives its message and the reader never waits,
 //! the feed reconnects, a snapshot is a valid PNG.
 
-use dissector_console::video::{Clock, FeedState, FrameSource, RawFrame, VideoError, VideoFeed, save_snapshot};
+use dissector_console::video::feed::{Clock, FeedState, FrameSource, RawFrame, VideoError, VideoFeed};
+use dissector_console::video::snapshot::save_snapshot;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, channel};
 use std::sync::{Arc, Mutex};
@@ -23,7 +24,7 @@ struct Scripted {
 }
 
 impl FrameSource for Scripted {
-    fn open(&mut self) -> Result<(String, Vec<dissector_console::video::CameraMode>), VideoError> {
+    fn open(&mut self) -> Result<(String, Vec<dissector_console::video::feed::CameraMode>), VideoError> {
         self.opens.fetch_add(1, Ordering::SeqCst);
         Ok(("4x2 synthetic".into(), Vec::new()))
     }

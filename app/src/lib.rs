@@ -1,23 +1,27 @@
-//! The surgeon console of the robotized steerable dissector: the GUI, the
-//! control thread, input devices, and the headless command lines. The
-//! binary `dissector-console` (main.rs) only parses arguments.
+//! The surgeon console of the robotized steerable dissector, as a library
+//! (so tests reach every part); the binary `dissector-console` (main.rs)
+//! only parses arguments. The folders are layers, each importing only those
+//! below it (`tests/architecture.rs` checks it; ARCHITECTURE.md maps them):
+//!
+//! ```text
+//! cli                         headless command lines
+//! launch                      the console put together and started
+//! ui                          the screen
+//! input · session             input devices · recording, replay, validation
+//! control                     the control loop (contract, controller, thread)
+//! unit                        the actuation unit opened, calibration files
+//! config                      the device configuration file
+//! platform · signals · video  the operating system, signals, video capture
+//! ```
 
-pub mod calibration;
-pub mod calibration_view;
+pub mod cli;
 pub mod config;
 pub mod control;
-pub mod demo;
-pub mod endoscope;
-pub mod gui;
 pub mod input;
-pub mod joystick_cmd;
-pub mod kin;
-pub mod record;
-pub mod replay;
-pub mod scene;
+pub mod launch;
+pub mod platform;
+pub mod session;
 pub mod signals;
-pub mod sim_cmd;
-pub mod validate_cmd;
-pub mod validation_view;
+pub mod ui;
+pub mod unit;
 pub mod video;
-pub mod video_view;

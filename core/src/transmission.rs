@@ -6,8 +6,9 @@
 //!        ──▶ motor angles  = sign · (G · output + zero_offset)
 //!        ──▶ encoder counts, tracked across turns: the built-in encoder on
 //!            the motor shaft, the magnetic encoder (AS5048B) on the gear
-//!            output it drives, reading `motor angle / G` (same sign and
-//!            zero: the gear couples them, backlash aside)
+//!            output it drives, reading `sign · motor angle / G` (the output
+//!            itself, plus the zero: it turns with the output, against the
+//!            motor when the gear train reverses it; backlash aside)
 //! ```
 //!
 //! With the magnet behind the gear, the two encoders' ratio is the gear
@@ -227,11 +228,12 @@ impl Robot {
     }
 
     /// Motor angles to the angles the magnetic encoders read (each on the
-    /// gear output of its motor: `motor / G`).
+    /// gear output of its motor: `sign · motor / G`, the output plus its
+    /// zero, whichever way the gear train turns it).
     #[must_use]
     pub fn magnetic_angles_from_motor_angles(&self, m: &MotorAngles) -> MotorAngles {
         let drives = self.drives();
-        std::array::from_fn(|i| m[i] / drives[i].gear_ratio)
+        std::array::from_fn(|i| drives[i].sign * m[i] / drives[i].gear_ratio)
     }
 
     /// Joints to magnetic-encoder (AS5048B) counts.
@@ -248,7 +250,7 @@ impl Robot {
     pub fn motor_angles_from_magnetic_counts(&self, c: &EncoderCounts) -> MotorAngles {
         let drives = self.drives();
         let out = Self::motor_angles_from_counts(c, self.transmission.magnetic_counts_per_turn);
-        std::array::from_fn(|i| out[i] * drives[i].gear_ratio)
+        std::array::from_fn(|i| drives[i].sign * out[i] * drives[i].gear_ratio)
     }
 
     /// Magnetic-encoder counts to joints.

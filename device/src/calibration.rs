@@ -10,16 +10,23 @@
 //! 1. **Identify**: serial, firmware and protocol of the connected unit.
 //! 2. **Encoders**, per motor: the AS5048B answers and its field is in range
 //!    (drives off); a small move, then both encoders must follow the
-//!    command; their ratio must be the gear ratio (else the gear slips or is
-//!    not the configured one); a reversal gives the backlash.
+//!    command; which way the magnet turned against the motor is the gear
+//!    train's direction (the calibration's `sign`, measured, never taken
+//!    from the description); their ratio must be the gear ratio (else the
+//!    gear slips or is not the configured one); a reversal gives the
+//!    backlash.
 //! 3. **Hall origins**, per translation axis: two slow sweeps each way
 //!    across the sensor, a parabola fitted through the top of each bump, the
 //!    origin at their mean; hysteresis and repeatability reported.
 //! 4. **Bending and rotation zero**, per segment: the operator straightens
 //!    it and turns its bending plane onto the handle mark (Turn and Bend
 //!    jogs), watching the endoscope view, and confirms.
-//! 5. **Verification**: a few poses through the new calibration and back;
-//!    commanded against measured.
+//! 5. **Verification**, by what the calibration was not made from: the
+//!    rotation zeros against the magnets' keyed angles (an operator's
+//!    misjudgement of the mark shows there); a few poses through the new
+//!    calibration, each magnet's absolute angle against the angle its
+//!    motor's encoder implies; back at the zero, each hall origin found
+//!    again by a new sweep.
 //!
 //! At the end the wizard holds a [`CalibrationFile`]; saving it is the
 //! app's job (atomically).
@@ -28,7 +35,8 @@ use crate::link::Transport;
 use crate::protocol::{MotorTarget, Telemetry, diag};
 use crate::supervisor::Device;
 use dissector_core::calibration::{
-    CalibrationFile, FILE_VERSION, HallCalibration, MotorCalibration, VerificationPose, axis_name, fit_peak,
+    CalibrationFile, FILE_VERSION, HallCalibration, MAGNET_CPT, MotorCalibration, Reference, VerificationPose, angle_between, axis_name,
+    fit_peak,
 };
 use dissector_core::transmission::Motor;
 use dissector_core::{Joints, Robot};
@@ -148,6 +156,11 @@ struct Reading {
     magnitude: [u16; 6],
     diag: [u8; 6],
     hall: [u16; 2],
+    /// Raw magnet angle minus the magnetic count, mod one turn: constant
+    /// through one power-up (what turns a count into an absolute angle).
+    angle_offset: [f64; 6],
+    /// Raw magnet angles, 0 … 16384.
+    angle: [f64; 6],
 }
 
 fn mean(v: &[Reading]) -> Reading {
@@ -158,11 +171,18 @@ fn mean(v: &[Reading]) -> Reading {
         magnitude: [0; 6],
         diag: [0; 6],
         hall: [0; 2],
+        angle_offset: [0.0; 6],
+        angle: [0.0; 6],
     });
+    let first = r;
+    // angles about the first one, the short way round (they may wrap)
+    let circular = |a: f64, about: f64| about + angle_between(a, about);
     for i in 0..6 {
         r.motor[i] = v.iter().map(|x| x.motor[i]).sum::<f64>() / n;
         r.magnetic[i] = v.iter().map(|x| x.magnetic[i]).sum::<f64>() / n;
         r.magnitude[i] = (v.iter().map(|x| f64::from(x.magnitude[i])).sum::<f64>() / n).round() as u16;
+        r.angle_offset[i] = (v.iter().map(|x| circular(x.angle_offset[i], first.angle_offset[i])).sum::<f64>() / n).rem_euclid(MAGNET_CPT);
+        r.angle[i] = (v.iter().map(|x| circular(x.angle[i], first.angle[i])).sum::<f64>() / n).rem_euclid(MAGNET_CPT);
     }
     r
 }
@@ -242,10 +262,17 @@ pub struct Wizard {
     last: Option<Reading>,
     // results
     unit: Option<(String, String, u8)>,
+    /// The unit is a simulated one (its HelloReply says so).
+    simulated_unit: bool,
     magnitude: [u16; 6],
     ratio: [f64; 6],
     backlash_deg: [f64; 6],
+    /// Each gear train's direction, measured: +1 with its motor, -1 against.
+    sign: [f64; 6],
+    /// Each output's magnetic count at its joint's zero, this power-up.
     zero: [Option<f64>; 6],
+    /// Each magnet's raw angle minus its count, this power-up.
+    angle_offset: [f64; 6],
     hall: Vec<HallCalibration>,
     verification: Vec<VerificationPose>,
     measured: Vec<Reading>,
@@ -259,6 +286,10 @@ pub struct Wizard {
     created_utc: String,
     /// Clear the device's faults at the next tick (Start, Retry).
     reset_pending: bool,
+    /// Where a Retry starts again, when not at the failed step.
+    retry_from: Option<StepId>,
+    /// The unit's boot identifier, when it answered.
+    boot_id: u32,
 }
 
 const HOLD_TOL_COUNTS: f64 = 24.0;
@@ -289,10 +320,13 @@ impl Wizard {
             last_unit_time: None,
             last: None,
             unit: None,
+            simulated_unit: false,
             magnitude: [0; 6],
             ratio: [0.0; 6],
             backlash_deg: [0.0; 6],
+            sign: [1.0; 6],
             zero: [None; 6],
+            angle_offset: [0.0; 6],
             hall: Vec::new(),
             verification: Vec::new(),
             measured: Vec::new(),
@@ -304,6 +338,8 @@ impl Wizard {
             calibration: None,
             created_utc,
             reset_pending: false,
+            retry_from: None,
+            boot_id: 0,
         }
     }
 
@@ -388,6 +424,7 @@ impl Wizard {
             }
             Action::Retry => {
                 if let Status::Failed { step, .. } = self.status {
+                    let step = self.retry_from.take().unwrap_or(step);
                     self.status = Status::Running;
                     self.reset_pending = true;
                     // back to where the step began, then run it again
@@ -432,14 +469,15 @@ impl Wizard {
         // turn: both gears by the same output angle; bend: the thread gear
         let turn_out = turn_deg / 360.0 * cpt;
         let bend_out = bend_mm / self.thread_pitch(s) * cpt;
-        self.targets[spline] += turn_out * self.g(spline);
-        self.targets[thread] += (turn_out + bend_out) * self.g(thread);
+        self.targets[spline] += self.sign[spline] * turn_out * self.g(spline);
+        self.targets[thread] += self.sign[thread] * (turn_out + bend_out) * self.g(thread);
         self.speed_cps[spline] = 30.0 / 360.0 * cpt * self.g(spline).abs();
         self.speed_cps[thread] = self.speed_cps[spline].max(0.5 / self.thread_pitch(s) * cpt * self.g(thread).abs());
         self.start_move(None);
     }
 
     fn fail(&mut self, reason: String) {
+        self.retry_from = None;
         self.status = Status::Failed { step: self.step, reason };
         self.motion = Motion::Idle;
         self.drive = false;
@@ -473,7 +511,7 @@ impl Wizard {
             }
             StepId::Verify => {
                 self.verification.clear();
-                self.verify_pose(0);
+                self.verify_start();
             }
         }
     }
@@ -558,6 +596,8 @@ impl Wizard {
                 Some(u) if self.origin.is_some() => {
                     let fw = format!("{}.{}.{}", u.firmware[0], u.firmware[1], u.firmware[2]);
                     Arc::make_mut(&mut self.results).push(format!("Unit {} · firmware {fw} · protocol {}", u.serial, u.protocol_version));
+                    self.boot_id = u.boot_id;
+                    self.simulated_unit = u.simulated;
                     self.unit = Some((u.serial, fw, u.protocol_version));
                     self.pass();
                 }
@@ -574,12 +614,15 @@ impl Wizard {
 
     fn reading(&self, t: &Telemetry) -> Reading {
         let k = self.counts_per_turn() / f64::from(self.robot.transmission.motor_counts_per_turn);
+        let angle = |i: usize| f64::from(t.motors[i].magnetic_angle);
         Reading {
             motor: std::array::from_fn(|i| f64::from(t.motors[i].motor_counts) * k),
             magnetic: std::array::from_fn(|i| f64::from(t.motors[i].magnetic_counts)),
             magnitude: std::array::from_fn(|i| t.motors[i].magnitude),
             diag: std::array::from_fn(|i| t.motors[i].diag),
             hall: t.hall,
+            angle_offset: std::array::from_fn(|i| (angle(i) - f64::from(t.motors[i].magnetic_counts)).rem_euclid(MAGNET_CPT)),
+            angle: std::array::from_fn(angle),
         }
     }
 
@@ -627,7 +670,7 @@ impl Wizard {
                 let m = LEAD[*axis];
                 samples.push((r.magnetic[m], f64::from(r.hall[*axis])));
                 if samples.len() % 4 == 0 {
-                    let start = self.step_start_targets[m] / self.g(m);
+                    let start = self.sign[m] * self.step_start_targets[m] / self.g(m);
                     let a = *axis;
                     let trace: Vec<[f64; 2]> = samples
                         .iter()
@@ -657,7 +700,7 @@ impl Wizard {
             StepId::Encoders => self.encoders(now_us, m),
             StepId::Hall => self.hall_phase(now_us, m),
             StepId::Zero => self.zero_phase(m),
-            StepId::Verify => self.verify_phase(m),
+            StepId::Verify => self.verify_phase(now_us, m),
         }
     }
 
@@ -744,12 +787,14 @@ impl Wizard {
                         "The {name} motor encoder did not follow the command ({main:+.0} counts asked, {dm:+.0} read): the motor or its encoder is wired reversed or not connected."
                     ));
                 }
-                if dg * (main / g).signum() <= 0.0 {
+                if dg.abs() < 0.5 * (main / g).abs() {
                     return self.fail(format!(
-                        "The {name} magnetic encoder counts against its motor (motor {dm:+.0}, magnetic {dg:+.0}): the sensor or its magnet is mounted reversed."
+                        "The {name} magnetic encoder did not follow its motor (motor {dm:+.0}, magnetic {dg:+.0} output counts): the gear slips, or the magnet is loose on its shaft."
                     ));
                 }
-                let ratio = dm / dg;
+                // which way the output turned: the gear train's direction, measured
+                self.sign[k] = (dm / dg).signum();
+                let ratio = (dm / dg).abs();
                 let off = (ratio / g - 1.0).abs();
                 if off > self.cfg.ratio_tolerance {
                     return self.fail(format!(
@@ -773,11 +818,14 @@ impl Wizard {
                 let lost = (dm / g).abs() - dg.abs();
                 self.backlash_deg[k] = (lost.max(0.0)) / cpt * 360.0;
                 Arc::make_mut(&mut self.results).push(format!(
-                    "{}: both encoders follow, ratio {:.3} (gear {g:.0}), backlash {:.3}° at the output",
+                    "{}: both encoders follow, the output turns {} the motor (sign {:+.0}), ratio {:.3} (gear {g:.0}), backlash {:.3}° at the output",
                     Motor::ALL[k].name(),
+                    if self.sign[k] > 0.0 { "with" } else { "against" },
+                    self.sign[k],
                     self.ratio[k],
                     self.backlash_deg[k]
                 ));
+                self.angle_offset = got.angle_offset;
                 self.phase = 7;
                 let base = self.step_start_targets[k];
                 self.move_motor(now_us, k, base, speed);
@@ -875,7 +923,7 @@ impl Wizard {
         if self.phase == 4 {
             let peaks: Vec<f64> = self.sweeps.iter().map(|s| s.0).collect();
             let origin = peaks.iter().sum::<f64>() / peaks.len() as f64;
-            let start_out = start / self.g(lead);
+            let start_out = self.sign[lead] * start / self.g(lead);
             let scale = self.lead_mm(axis, 1.0);
             let mm = |c: f64| (c - start_out) * scale;
             let peaks_mm: Vec<f64> = peaks.iter().map(|p| mm(*p)).collect();
@@ -895,7 +943,7 @@ impl Wizard {
                 .map(|p| p.amplitude)
                 .sum::<f64>()
                 / 4.0;
-            self.zero[lead] = Some(origin * self.g(lead));
+            self.zero[lead] = Some(origin);
             Arc::make_mut(&mut self.results).push(format!(
                 "{name}: origin {:+.4} mm from where it stood, hysteresis {hysteresis:+.4} mm, repeatability {repeat:.4} mm, bump {amplitude:.0} counts",
                 mm(origin)
@@ -909,7 +957,7 @@ impl Wizard {
             });
             // park at the origin
             self.phase = 5;
-            self.move_motor(now_us, lead, origin * self.g(lead), self.sweep_speed(axis) * 4.0);
+            self.move_motor(now_us, lead, self.sign[lead] * origin * self.g(lead), self.sweep_speed(axis) * 4.0);
             return;
         }
         if axis == 0 {
@@ -941,7 +989,7 @@ impl Wizard {
             let r = mean(&got);
             let s = self.item;
             for motor in [3 * s, 3 * s + 1] {
-                self.zero[motor] = Some(r.magnetic[motor] * self.g(motor));
+                self.zero[motor] = Some(r.magnetic[motor]);
             }
             Arc::make_mut(&mut self.results).push(format!(
                 "{} segment: zero taken after turning {:+.2}° and bending {:+.3} mm",
@@ -984,8 +1032,39 @@ impl Wizard {
         ]
     }
 
+    /// When done: the zeros found, for the power-up the wizard ran in (its
+    /// boot identifier, when the unit answered).
+    #[must_use]
+    pub fn found_reference(&self) -> Option<Reference> {
+        (self.status == Status::Done).then(|| Reference {
+            boot_id: self.boot_id,
+            ..self.reference()
+        })
+    }
+
+    /// This power-up's zero offsets, as found so far.
+    fn reference(&self) -> Reference {
+        Reference {
+            boot_id: 0,
+            zero_offset_counts: std::array::from_fn(|i| self.g(i) * self.zero[i].unwrap_or(0.0)),
+        }
+    }
+
     fn calibrated_robot(&self) -> Robot {
-        self.file().apply(&self.robot)
+        self.file().apply(&self.robot, &self.reference())
+    }
+
+    /// Verification's first check, before anything moves: the rotation
+    /// zeros against the magnets' keyed angles, the ratios against the
+    /// design's.
+    fn verify_start(&mut self) {
+        if let Err(e) = self.file().check_plausible("the new calibration", &self.robot) {
+            self.fail(format!("{e}. Retry aligns the segments again."));
+            self.retry_from = Some(StepId::Zero);
+            return;
+        }
+        Arc::make_mut(&mut self.results).push("Rotation zeros within their magnets' keyed angles; gear ratios as designed".into());
+        self.verify_pose(0);
     }
 
     fn verify_pose(&mut self, k: usize) {
@@ -1008,7 +1087,75 @@ impl Wizard {
         self.start_move(None);
     }
 
-    fn verify_phase(&mut self, m: Motion) {
+    /// Half the span of the sweep that finds a hall origin again, mm.
+    const REFIND_MM: f64 = 0.4;
+    /// The origin found again within this of the calibrated one, mm.
+    const REFIND_TOLERANCE_MM: f64 = 0.005;
+
+    /// Verification's last check, back at the zero: lead `axis` swept
+    /// across its hall sensor again, from one side.
+    fn refind_start(&mut self, now_us: u64, axis: usize) {
+        self.item = Self::poses().len() + axis;
+        self.phase = 0;
+        let lead = LEAD[axis];
+        let w = Self::REFIND_MM / self.lead_pitch(axis) * self.counts_per_turn() * self.g(lead).abs();
+        let origin = self.targets[lead];
+        self.doing = format!("Verification: finding the {} origin again.", axis_name(Motor::ALL[lead]));
+        self.move_motor(now_us, lead, origin - w, self.sweep_speed(axis) * 4.0);
+    }
+
+    fn refind_phase(&mut self, now_us: u64, axis: usize, m: Motion) {
+        let lead = LEAD[axis];
+        let w = Self::REFIND_MM / self.lead_pitch(axis) * self.counts_per_turn() * self.g(lead).abs();
+        if self.phase == 0 {
+            self.phase = 1;
+            self.targets[lead] += 2.0 * w;
+            self.speed_cps[lead] = self.sweep_speed(axis);
+            self.motion = Motion::Sweep {
+                axis,
+                deadline_us: now_us + self.cfg.move_timeout_us,
+                samples: Vec::new(),
+            };
+            return;
+        }
+        if self.phase == 1 {
+            let Motion::Sweep { samples, .. } = m else { return };
+            let name = axis_name(Motor::ALL[lead]);
+            let peak = match fit_peak(&samples, self.cfg.hall_min_amplitude) {
+                Ok(p) => p.position,
+                Err(e) => {
+                    return self.fail(format!(
+                        "The {name} hall origin was not found again ({e}): the sensor or the module has moved."
+                    ));
+                }
+            };
+            let calibrated = self.zero[lead].unwrap_or(0.0);
+            let off_mm = self.lead_mm(axis, peak - calibrated);
+            // one sweep, one direction: half the hysteresis measured
+            let hysteresis = self.hall.get(axis).map_or(0.0, |h| h.hysteresis_mm.abs() / 2.0);
+            Arc::make_mut(&mut self.results).push(format!("{name}: origin found again {off_mm:+.4} mm from the calibrated one"));
+            if off_mm.abs() > Self::REFIND_TOLERANCE_MM + hysteresis {
+                return self.fail(format!(
+                    "The {name} hall origin was found again {off_mm:+.4} mm from the calibrated one (at most {:.3} mm): the sensor or the module is loose.",
+                    Self::REFIND_TOLERANCE_MM + hysteresis
+                ));
+            }
+            self.phase = 2;
+            self.move_motor(now_us, lead, self.targets[lead] - w, self.sweep_speed(axis) * 4.0);
+            return;
+        }
+        if axis == 0 {
+            self.refind_start(now_us, 1);
+        } else {
+            self.pass();
+        }
+    }
+
+    fn verify_phase(&mut self, now_us: u64, m: Motion) {
+        let poses = Self::poses().len();
+        if self.item >= poses {
+            return self.refind_phase(now_us, self.item - poses, m);
+        }
         if self.phase == 0 {
             self.phase = 1;
             self.measure();
@@ -1024,7 +1171,27 @@ impl Wizard {
         let d = commanded.to_vector() - measured.to_vector();
         let mm = [0, 1, 3, 4].iter().map(|&i| d[i].abs()).fold(0.0, f64::max);
         let deg = [2, 5].iter().map(|&i| d[i].abs().to_degrees()).fold(0.0, f64::max);
-        Arc::make_mut(&mut self.results).push(format!("Pose \"{name}\": encoders within {mm:.4} mm and {deg:.3}° of the command"));
+        // each magnet's absolute angle against where its motor's encoder
+        // says the output is (through the measured sign, ratio and zero)
+        let file = self.file();
+        let mut worst = 0.0f64;
+        for i in 0..6 {
+            let z = self.g(i) * self.zero[i].unwrap_or(0.0);
+            let by_motor = (self.sign[i] * r.motor[i] - z) / self.g(i);
+            let predicted = file.motors[i].zero_angle_counts + by_motor;
+            let off_deg = angle_between(r.angle[i], predicted) / MAGNET_CPT * 360.0;
+            let allowed = self.backlash_deg[i] + 0.2;
+            worst = worst.max(off_deg.abs());
+            if off_deg.abs() > allowed {
+                return self.fail(format!(
+                    "Pose \"{name}\": the {} magnet reads {off_deg:+.2}° from where its motor's encoder puts the output (at most {allowed:.2}°): the gear slips or the magnet is loose.",
+                    Motor::ALL[i].name()
+                ));
+            }
+        }
+        Arc::make_mut(&mut self.results).push(format!(
+            "Pose \"{name}\": encoders within {mm:.4} mm and {deg:.3}° of the command; magnets within {worst:.3}° of their motors"
+        ));
         self.verification.push(VerificationPose {
             name: name.to_owned(),
             commanded,
@@ -1036,14 +1203,14 @@ impl Wizard {
                 self.cfg.verify_tolerance_mm, self.cfg.verify_tolerance_deg
             ));
         }
-        if self.item + 1 < Self::poses().len() {
+        if self.item + 1 < poses {
             self.verify_pose(self.item + 1);
         } else {
-            self.pass();
+            self.refind_start(now_us, 0);
         }
     }
 
-    /// The calibration found so far (zeros not yet found stay 0).
+    /// The calibration found so far (zeros not yet found read 0), sealed.
     fn file(&self) -> CalibrationFile {
         let (serial, fw, proto) = self.unit.clone().unwrap_or_default();
         let drives = self.robot.drives();
@@ -1053,12 +1220,12 @@ impl Wizard {
             firmware: fw,
             protocol_version: proto,
             created_utc: self.created_utc.clone(),
-            simulated: false,
+            simulated: self.simulated_unit,
             motors: (0..6)
                 .map(|i| MotorCalibration {
                     motor: Motor::ALL[i].name().to_owned(),
-                    sign: if drives[i].sign < 0.0 { -1 } else { 1 },
-                    zero_offset_counts: self.zero[i].unwrap_or(0.0),
+                    sign: if self.sign[i] < 0.0 { -1 } else { 1 },
+                    zero_angle_counts: self.zero[i].map_or(0.0, |z| (z + self.angle_offset[i]).rem_euclid(MAGNET_CPT)),
                     zero_from: if LEAD.contains(&i) { "hall" } else { "operator" }.to_owned(),
                     magnet_magnitude: self.magnitude[i],
                     gear_ratio_measured: if self.ratio[i] > 0.0 {
@@ -1067,11 +1234,14 @@ impl Wizard {
                         drives[i].gear_ratio.abs()
                     },
                     backlash_deg: self.backlash_deg[i],
+                    check: String::new(),
                 })
                 .collect(),
             hall: self.hall.clone(),
             verification: self.verification.clone(),
+            checksum: String::new(),
         }
+        .sealed()
     }
 }
 
@@ -1098,7 +1268,8 @@ pub fn simulated_operator(w: &Wizard, unit: &crate::sim::SimUnit, eye_deg: [f64;
     let (spline, thread) = (3 * s, 3 * s + 1);
     let truth = unit.truth();
     let cpt = w.counts_per_turn();
-    let out = |m: usize| (unit.output_position_counts(m) - truth.zero_counts[m]) / w.g(m);
+    // the output's place from its zero, as the eye sees the tube
+    let out = |m: usize| truth.direction[m] * (unit.output_position_counts(m) - truth.zero_counts[m]) / w.g(m);
     let turn_deg = out(spline) / cpt * 360.0;
     let bend_mm = (out(thread) - out(spline)) / cpt * w.thread_pitch(s);
     if bend_mm.abs() > 0.0005 {

@@ -119,7 +119,7 @@ pub fn encode(key: &PairingKey, device_id: u32, counter: u64, s: &JoystickState)
 }
 
 /// Why a packet was refused.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum Rejected {
     #[error("packet of {0} bytes, expected {PACKET_LEN}")]
     Length(usize),
@@ -133,6 +133,8 @@ pub enum Rejected {
     Device(u32),
     #[error("replayed or out of order (counter {counter} after {last})")]
     Replay { counter: u64, last: u64 },
+    #[error("its counter could not be kept: {0}")]
+    NotKept(String),
     #[error("bad switch value {0}")]
     Switch(u8),
 }
@@ -173,7 +175,20 @@ impl JoystickReceiver {
     /// # Errors
     /// [`Rejected`], and the packet changes nothing.
     pub fn accept(&mut self, now_us: u64, p: &[u8]) -> Result<JoystickState, Rejected> {
-        let r = self.check(p);
+        self.accept_kept(now_us, p, |_| Ok(()))
+    }
+
+    /// [`Self::accept`], with `keep` given the packet's counter before it
+    /// is taken: the caller writes it where a restarted console finds it
+    /// (write-ahead: a packet whose counter could not be kept is refused,
+    /// so a replay after a restart always meets a counter at least as new).
+    ///
+    /// # Errors
+    /// [`Rejected`] (also [`Rejected::NotKept`]), and the packet changes nothing.
+    pub fn accept_kept(&mut self, now_us: u64, p: &[u8], keep: impl FnOnce(u64) -> Result<(), String>) -> Result<JoystickState, Rejected> {
+        let r = self
+            .check(p)
+            .and_then(|(counter, s)| keep(counter).map(|()| (counter, s)).map_err(Rejected::NotKept));
         match r {
             Ok((counter, s)) => {
                 self.last_counter = Some(counter);

@@ -9,6 +9,8 @@
 //! joystick link"); so far it holds the wire protocol.
 
 pub mod calibration;
+pub mod crosscheck;
+pub mod homing;
 pub mod joystick;
 pub mod link;
 pub mod protocol;

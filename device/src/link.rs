@@ -39,6 +39,11 @@ pub trait Transport: Send {
     fn recv(&mut self, now_us: u64, buf: &mut Vec<u8>) -> Result<(), LinkError>;
     /// What the transport is, for people.
     fn describe(&self) -> String;
+    /// The simulated unit at the other end, when it runs in this process:
+    /// a simulated operator looks at it (demo mode, tests).
+    fn simulated_unit(&self) -> Option<&SimUnit> {
+        None
+    }
 }
 
 /// In-process transport to a simulated unit, which it advances to the
@@ -70,6 +75,9 @@ impl Transport for SimTransport {
     }
     fn describe(&self) -> String {
         format!("simulated unit {}", self.unit.config().serial)
+    }
+    fn simulated_unit(&self) -> Option<&SimUnit> {
+        Some(&self.unit)
     }
 }
 
@@ -145,6 +153,8 @@ pub fn read_available(r: &mut impl Read, buf: &mut Vec<u8>) -> Result<(), LinkEr
 pub struct UdpTransport {
     socket: UdpSocket,
     peer: SocketAddr,
+    /// Datagrams from elsewhere, or holding no single frame: dropped.
+    pub dropped_datagrams: u64,
 }
 
 impl UdpTransport {
@@ -154,7 +164,11 @@ impl UdpTransport {
     /// [`LinkError::Open`] naming the addresses.
     pub fn open(local: SocketAddr, peer: SocketAddr) -> Result<Self, LinkError> {
         let socket = nonblocking_udp(local, &format!("UDP {local} -> {peer}"))?;
-        Ok(Self { socket, peer })
+        Ok(Self {
+            socket,
+            peer,
+            dropped_datagrams: 0,
+        })
     }
 }
 
@@ -175,8 +189,10 @@ impl Transport for UdpTransport {
         let mut d = [0u8; 2048];
         loop {
             match self.socket.recv_from(&mut d) {
-                Ok((n, from)) if from == self.peer => buf.extend_from_slice(&d[..n]),
-                Ok(_) => {} // not our unit
+                // one whole frame a datagram, from our unit only: nothing is
+                // joined across datagrams, and nobody else is heard
+                Ok((n, from)) if from == self.peer && protocol::datagram_frame(&d[..n]).is_ok() => buf.extend_from_slice(&d[..n]),
+                Ok(_) => self.dropped_datagrams += 1,
                 Err(e) if crate::link::nothing_now(&e) => {
                     return Ok(());
                 }
@@ -349,6 +365,9 @@ impl<T: Transport> Transport for FaultyTransport<T> {
     fn describe(&self) -> String {
         format!("{} (with injected faults)", self.inner.describe())
     }
+    fn simulated_unit(&self) -> Option<&SimUnit> {
+        self.inner.simulated_unit()
+    }
 }
 
 /// Who is at the other end.
@@ -357,6 +376,10 @@ pub struct UnitInfo {
     pub protocol_version: u8,
     pub serial: String,
     pub firmware: [u8; 3],
+    /// Differs at every power-up of the unit.
+    pub boot_id: u32,
+    /// A simulated unit, not hardware.
+    pub simulated: bool,
 }
 
 /// The link as the console sees it.
@@ -380,6 +403,14 @@ pub enum LinkEvent {
     Nack {
         seq: u16,
         reason: u16,
+    },
+    /// A Home move ended (`protocol::home` outcomes).
+    HomeResult {
+        axis: u8,
+        outcome: u8,
+        peak_counts: i32,
+        amplitude: u16,
+        samples: u16,
     },
     /// The link timed out.
     Lost,
@@ -415,6 +446,9 @@ impl Transport for Box<dyn Transport> {
     fn describe(&self) -> String {
         self.as_ref().describe()
     }
+    fn simulated_unit(&self) -> Option<&SimUnit> {
+        self.as_ref().simulated_unit()
+    }
 }
 
 /// The console's end of the link, over any transport.
@@ -429,11 +463,31 @@ pub struct Link<T = Box<dyn Transport>> {
     last_hello_us: Option<u64>,
     rx: Vec<u8>,
     pub bad_frames: u64,
+    /// Valid frames of another session (or a reply to another Hello):
+    /// dropped.
+    pub foreign_frames: u64,
+    /// The nonces of this console's Hellos.
+    rng: fastrand::Rng,
+    /// The nonce of the Hello of this connection.
+    nonce: u64,
+    /// The session the unit opened for it (0: none yet).
+    session: u32,
 }
 
 impl<T: Transport> Link<T> {
+    /// A link whose Hello nonces are drawn from the system's entropy: a
+    /// console started again never repeats the nonces of its last run (the
+    /// unit refuses a Hello nonce it has seen).
     #[must_use]
     pub fn new(transport: T, timing: LinkTiming) -> Self {
+        Self::with_nonce_seed(transport, timing, fastrand::u64(..))
+    }
+
+    /// A link whose Hello nonces come from `seed` (deterministic tests).
+    #[must_use]
+    pub fn with_nonce_seed(transport: T, timing: LinkTiming, seed: u64) -> Self {
+        let mut rng = fastrand::Rng::with_seed(seed);
+        let nonce = rng.u64(..);
         Self {
             transport,
             timing,
@@ -445,7 +499,23 @@ impl<T: Transport> Link<T> {
             last_hello_us: None,
             rx: Vec::new(),
             bad_frames: 0,
+            foreign_frames: 0,
+            rng,
+            nonce,
+            session: 0,
         }
+    }
+
+    /// The nonce of this connection's Hello.
+    #[must_use]
+    pub fn nonce(&self) -> u64 {
+        self.nonce
+    }
+
+    /// The session of this connection, 0 before the unit answered.
+    #[must_use]
+    pub fn session(&self) -> u32 {
+        self.session
     }
 
     #[must_use]
@@ -477,7 +547,8 @@ impl<T: Transport> Link<T> {
     /// [`LinkError`] from the transport.
     pub(crate) fn send(&mut self, cmd: &Command) -> Result<u16, LinkError> {
         self.tx_seq = self.tx_seq.wrapping_add(1);
-        self.transport.send(&protocol::encode_command(self.tx_seq, cmd))?;
+        let session = if matches!(cmd, Command::Hello { .. }) { 0 } else { self.session };
+        self.transport.send(&protocol::encode_command(self.tx_seq, session, cmd))?;
         Ok(self.tx_seq)
     }
 
@@ -500,34 +571,66 @@ impl<T: Transport> Link<T> {
                     events.push(LinkEvent::BadFrame);
                 }
                 Ok(frame) => {
-                    self.last_rx_us = Some(now_us);
-                    match frame.message {
-                        Report::HelloReply {
+                    if let Report::HelloReply {
+                        protocol_version,
+                        serial,
+                        firmware,
+                        boot_id,
+                        nonce,
+                        simulated,
+                    } = frame.message
+                    {
+                        // only the answer to this connection's Hello opens its session
+                        if nonce != self.nonce || frame.session == 0 {
+                            self.foreign_frames += 1;
+                            continue;
+                        }
+                        self.last_rx_us = Some(now_us);
+                        if protocol_version != protocol::PROTOCOL_VERSION {
+                            self.state = LinkState::Incompatible { version: protocol_version };
+                            continue;
+                        }
+                        let info = UnitInfo {
                             protocol_version,
                             serial,
                             firmware,
-                        } => {
-                            if protocol_version != protocol::PROTOCOL_VERSION {
-                                self.state = LinkState::Incompatible { version: protocol_version };
-                                continue;
-                            }
-                            let info = UnitInfo {
-                                protocol_version,
-                                serial,
-                                firmware,
-                            };
-                            if self.state != LinkState::Connected {
-                                self.state = LinkState::Connected;
-                                events.push(LinkEvent::Connected(info.clone()));
-                            }
-                            self.info = Some(info);
+                            boot_id,
+                            simulated,
+                        };
+                        if self.state != LinkState::Connected || frame.session != self.session {
+                            self.session = frame.session;
+                            self.state = LinkState::Connected;
+                            events.push(LinkEvent::Connected(info.clone()));
                         }
+                        self.info = Some(info);
+                        continue;
+                    }
+                    if self.session == 0 || frame.session != self.session {
+                        self.foreign_frames += 1;
+                        continue;
+                    }
+                    self.last_rx_us = Some(now_us);
+                    match frame.message {
+                        Report::HelloReply { .. } => {}
                         Report::Telemetry(t) => {
                             if self.state == LinkState::Connected {
                                 events.push(LinkEvent::Telemetry(t));
                             }
                         }
                         Report::Nack { seq, reason } => events.push(LinkEvent::Nack { seq, reason }),
+                        Report::HomeResult {
+                            axis,
+                            outcome,
+                            peak_counts,
+                            amplitude,
+                            samples,
+                        } => events.push(LinkEvent::HomeResult {
+                            axis,
+                            outcome,
+                            peak_counts,
+                            amplitude,
+                            samples,
+                        }),
                     }
                 }
             }
@@ -537,6 +640,9 @@ impl<T: Transport> Link<T> {
         if self.state == LinkState::Connected && silent {
             self.state = LinkState::Lost;
             events.push(LinkEvent::Lost);
+            // the next connection is a new session, asked with a new nonce
+            self.session = 0;
+            self.nonce = self.rng.u64(..);
         }
         // Handshake (and reconnection): Hello until the unit answers.
         if self.state != LinkState::Connected
@@ -545,7 +651,7 @@ impl<T: Transport> Link<T> {
                 .is_none_or(|t| now_us.saturating_sub(t) >= self.timing.hello_period_us)
         {
             self.last_hello_us = Some(now_us);
-            self.send(&Command::Hello)?;
+            self.send(&Command::Hello { nonce: self.nonce })?;
         }
         read?;
         Ok(events)

@@ -1,14 +1,21 @@
-//! The wire protocol between the console and the actuation unit, version 1.
+//! The wire protocol between the console and the actuation unit, version 2.
 //!
 //! `docs/protocol.md` is the byte-for-byte description (with test vectors
 //! that `tests/protocol_vectors.rs` checks against this code). In short:
 //!
 //! ```text
 //! wire:    COBS(frame) 0x00
-//! frame:   version:u8  seq:u16le  kind:u8  body  crc:u32le
-//! body:    postcard encoding of the message's fields (varints, zigzag for signed)
+//! frame:   version:u8  seq:u16le  session:u32le  kind:u8  body  crc:u32le
+//! body:    postcard encoding of the message's fields (varints, zigzag for
+//!          signed), canonical: the one encoding postcard writes
 //! crc:     CRC-32/ISO-HDLC (zlib's crc32) over version..body
 //! ```
+//!
+//! Version 2 adds the session: a Hello carries a fresh console nonce, the
+//! unit's HelloReply echoes it and opens a session whose number every later
+//! frame of both sides carries, so that a late or replayed Hello, or a
+//! command of an earlier session, is refused (the rules are the unit's:
+//! `crate::sim`).
 //!
 //! Framing, integrity and encoding use the embedded ecosystem's crates
 //! (`cobs`, `crc`, `postcard`), so firmware can use the same ones or their C
@@ -17,11 +24,20 @@
 use serde::{Deserialize, Serialize};
 
 /// Protocol version carried in every frame.
-pub const PROTOCOL_VERSION: u8 = 1;
+pub const PROTOCOL_VERSION: u8 = 2;
 /// Largest decoded frame accepted; a longer run of bytes is dropped.
 pub const MAX_FRAME: usize = 512;
-/// Header (version, seq, kind) plus CRC.
-pub const OVERHEAD: usize = 4 + 4;
+/// Header: version (1), seq (2), session (4), kind (1).
+pub const HEADER: usize = 8;
+/// Header plus CRC.
+pub const OVERHEAD: usize = HEADER + 4;
+/// Largest body: what a largest frame leaves.
+pub const MAX_BODY: usize = MAX_FRAME - OVERHEAD;
+/// Largest wire frame: COBS of the largest frame (one code byte, and one
+/// more for every 254 bytes) and its 0x00.
+pub const MAX_WIRE: usize = MAX_FRAME + MAX_FRAME / 254 + 1 + 1;
+/// A unit's serial number: 1 to this many bytes of UTF-8.
+pub const MAX_SERIAL_BYTES: usize = 32;
 
 const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 
@@ -63,8 +79,9 @@ pub struct MotorTarget {
 /// Messages from the console to the unit.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Command {
-    /// Asks for [`Report::HelloReply`].
-    Hello,
+    /// Asks for [`Report::HelloReply`] and a session; `nonce` is fresh for
+    /// each connection (the console draws it at random).
+    Hello { nonce: u64 },
     /// Keeps the unit's watchdog fed when no targets are sent.
     Heartbeat,
     /// Drives on (refused while e-stopped or faulted).
@@ -78,15 +95,20 @@ pub enum Command {
     /// Set points of all six motors.
     MotorTargets([MotorTarget; 6]),
     /// A slow move of one lead (translation) motor for homing: axis 0 is the
-    /// proximal lead, 1 the distal lead; the others hold.
+    /// proximal lead, 1 the distal lead; the others hold. The unit samples
+    /// that axis' hall sensor against its magnetic encoder on the way and
+    /// answers [`Report::HomeResult`] when the move ends.
     Home { axis: u8, target: MotorTarget },
+    /// The console has homed the unit: its counts are referenced until the
+    /// unit powers off or loses counts (telemetry flag [`flags::REFERENCED`]).
+    MarkReferenced,
 }
 
 impl Command {
     #[must_use]
     pub fn kind(&self) -> u8 {
         match self {
-            Command::Hello => 0x01,
+            Command::Hello { .. } => 0x01,
             Command::Heartbeat => 0x02,
             Command::Enable => 0x03,
             Command::Disable => 0x04,
@@ -94,6 +116,7 @@ impl Command {
             Command::ResetEStop => 0x06,
             Command::MotorTargets(_) => 0x07,
             Command::Home { .. } => 0x08,
+            Command::MarkReferenced => 0x09,
         }
     }
 }
@@ -133,6 +156,41 @@ pub struct MotorTelemetry {
     pub state: u8,
 }
 
+/// Telemetry flags (`Telemetry::flags`).
+pub mod flags {
+    /// The unit's counts are referenced: the console homed it
+    /// ([`super::Command::MarkReferenced`]) since its power-up, and no
+    /// encoder has lost counts since.
+    pub const REFERENCED: u8 = 1 << 0;
+}
+
+/// Why a command was refused (`Report::Nack::reason`).
+pub mod nack {
+    /// MotorTargets or Home while the drives are off.
+    pub const NOT_ENABLED: u16 = 1;
+    /// Enable, MotorTargets, Home or MarkReferenced while e-stopped.
+    pub const ESTOPPED: u16 = 2;
+    /// Enable, MotorTargets, Home or MarkReferenced while faulted (the
+    /// telemetry's `reason` says why).
+    pub const FAULTED: u16 = 3;
+    /// MotorTargets or Home while a Home move runs.
+    pub const HOMING: u16 = 4;
+}
+
+/// How a Home move ended (`Report::HomeResult::outcome`).
+pub mod home {
+    /// A peak was found: `peak_counts` is where.
+    pub const FOUND: u8 = 0;
+    /// The hall signal stayed flat: no peak on the way.
+    pub const FLAT: u8 = 1;
+    /// The highest reading is at an end of the move: the peak lies beyond.
+    pub const AT_EDGE: u8 = 2;
+    /// The readings do not form a peak.
+    pub const NOT_A_PEAK: u8 = 3;
+    /// The move was stopped before its end (disable, e-stop, fault).
+    pub const ABORTED: u8 = 4;
+}
+
 /// Why the unit is faulted (`Telemetry::reason`).
 pub mod reason {
     pub const NONE: u16 = 0;
@@ -149,16 +207,33 @@ pub mod reason {
 /// Messages from the unit to the console.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Report {
+    /// The answer to a Hello: the session it opened is in the frame's
+    /// header; `nonce` is the Hello's, echoed.
     HelloReply {
         protocol_version: u8,
         serial: String,
         firmware: [u8; 3],
+        /// Differs at every power-up (never 0).
+        boot_id: u32,
+        nonce: u64,
+        /// A simulated unit, not hardware.
+        simulated: bool,
     },
     Telemetry(Box<Telemetry>),
-    /// A command refused; `reason` says why.
+    /// A command refused; `reason` says why ([`nack`]).
     Nack {
         seq: u16,
         reason: u16,
+    },
+    /// A Home move ended: `outcome` ([`home`]); when found, the magnetic
+    /// (output) count of the lead at the hall peak, the peak's height over
+    /// the background (ADC counts) and the samples fitted.
+    HomeResult {
+        axis: u8,
+        outcome: u8,
+        peak_counts: i32,
+        amplitude: u16,
+        samples: u16,
     },
 }
 
@@ -169,8 +244,10 @@ pub struct Telemetry {
     pub state: UnitState,
     pub fault_bits: u32,
     pub reason: u16,
-    /// Sequence number of the last valid command received.
+    /// Sequence number of the last valid command of this session.
     pub last_seq: u16,
+    /// [`flags`].
+    pub flags: u8,
     pub motors: [MotorTelemetry; 6],
     /// DRV5055 raw ADC values, proximal and distal translation axes.
     pub hall: [u16; 2],
@@ -183,6 +260,7 @@ impl Report {
             Report::HelloReply { .. } => 0x81,
             Report::Telemetry(_) => 0x82,
             Report::Nack { .. } => 0x83,
+            Report::HomeResult { .. } => 0x84,
         }
     }
 }
@@ -204,12 +282,16 @@ pub enum FrameError {
     UnknownKind(u8),
     #[error("malformed body of message kind 0x{0:02x}")]
     Body(u8),
+    #[error("a datagram must hold exactly one frame and its 0x00")]
+    Datagram,
 }
 
 /// A decoded frame.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Frame<M> {
     pub seq: u16,
+    /// The session the frame belongs to (0 in a Hello).
+    pub session: u32,
     pub message: M,
 }
 
@@ -225,9 +307,13 @@ fn body<T: Serialize>(v: &T) -> Vec<u8> {
     postcard::to_allocvec(v).expect("in-memory encoding cannot fail")
 }
 
-fn exact<'a, T: Deserialize<'a>>(kind: u8, bytes: &'a [u8]) -> Result<T, FrameError> {
+/// The value `bytes` encode, if they are exactly its canonical encoding:
+/// nothing left over, and no other encoding of the same value (postcard
+/// itself accepts over-long varints such as `80 00` for 0; the protocol
+/// does not).
+fn exact<'a, T: Deserialize<'a> + Serialize>(kind: u8, bytes: &'a [u8]) -> Result<T, FrameError> {
     match postcard::take_from_bytes::<T>(bytes) {
-        Ok((v, [])) => Ok(v),
+        Ok((v, [])) if body(&v) == bytes => Ok(v),
         _ => Err(FrameError::Body(kind)),
     }
 }
@@ -238,7 +324,10 @@ impl Wire for Command {
     }
     fn encode_body(&self) -> Vec<u8> {
         match self {
-            Command::Hello | Command::Heartbeat | Command::Enable | Command::Disable | Command::EStop | Command::ResetEStop => Vec::new(),
+            Command::Heartbeat | Command::Enable | Command::Disable | Command::EStop | Command::ResetEStop | Command::MarkReferenced => {
+                Vec::new()
+            }
+            Command::Hello { nonce } => body(nonce),
             Command::MotorTargets(t) => body(t),
             Command::Home { axis, target } => body(&(axis, target)),
         }
@@ -246,7 +335,7 @@ impl Wire for Command {
     fn decode_body(kind: u8, b: &[u8]) -> Result<Self, FrameError> {
         let empty = |c: Command| if b.is_empty() { Ok(c) } else { Err(FrameError::Body(kind)) };
         match kind {
-            0x01 => empty(Command::Hello),
+            0x01 => Ok(Command::Hello { nonce: exact(kind, b)? }),
             0x02 => empty(Command::Heartbeat),
             0x03 => empty(Command::Enable),
             0x04 => empty(Command::Disable),
@@ -260,6 +349,7 @@ impl Wire for Command {
                 }
                 Ok(Command::Home { axis, target })
             }
+            0x09 => empty(Command::MarkReferenced),
             k => Err(FrameError::UnknownKind(k)),
         }
     }
@@ -275,35 +365,72 @@ impl Wire for Report {
                 protocol_version,
                 serial,
                 firmware,
-            } => body(&(protocol_version, serial, firmware)),
+                boot_id,
+                nonce,
+                simulated,
+            } => body(&(protocol_version, serial, firmware, boot_id, nonce, simulated)),
             Report::Telemetry(t) => body(t.as_ref()),
             Report::Nack { seq, reason } => body(&(seq, reason)),
+            Report::HomeResult {
+                axis,
+                outcome,
+                peak_counts,
+                amplitude,
+                samples,
+            } => body(&(axis, outcome, peak_counts, amplitude, samples)),
         }
     }
     fn decode_body(kind: u8, b: &[u8]) -> Result<Self, FrameError> {
         match kind {
             0x81 => {
-                let (protocol_version, serial, firmware): (u8, String, [u8; 3]) = exact(kind, b)?;
+                let (protocol_version, serial, firmware, boot_id, nonce, simulated): (u8, String, [u8; 3], u32, u64, bool) =
+                    exact(kind, b)?;
+                if serial.is_empty() || serial.len() > MAX_SERIAL_BYTES || boot_id == 0 {
+                    return Err(FrameError::Body(kind));
+                }
                 Ok(Report::HelloReply {
                     protocol_version,
                     serial,
                     firmware,
+                    boot_id,
+                    nonce,
+                    simulated,
                 })
             }
-            0x82 => Ok(Report::Telemetry(Box::new(exact(kind, b)?))),
+            0x82 => {
+                let t: Telemetry = exact(kind, b)?;
+                if t.motors.iter().any(|m| m.magnetic_angle > 0x3fff || m.state > 3) {
+                    return Err(FrameError::Body(kind));
+                }
+                Ok(Report::Telemetry(Box::new(t)))
+            }
             0x83 => {
                 let (seq, reason): (u16, u16) = exact(kind, b)?;
                 Ok(Report::Nack { seq, reason })
+            }
+            0x84 => {
+                let (axis, outcome, peak_counts, amplitude, samples): (u8, u8, i32, u16, u16) = exact(kind, b)?;
+                if axis > 1 || outcome > home::ABORTED {
+                    return Err(FrameError::Body(kind));
+                }
+                Ok(Report::HomeResult {
+                    axis,
+                    outcome,
+                    peak_counts,
+                    amplitude,
+                    samples,
+                })
             }
             k => Err(FrameError::UnknownKind(k)),
         }
     }
 }
 
-fn frame_bytes<M: Wire>(seq: u16, m: &M) -> Vec<u8> {
+fn frame_bytes<M: Wire>(seq: u16, session: u32, m: &M) -> Vec<u8> {
     let mut raw = Vec::with_capacity(64);
     raw.push(PROTOCOL_VERSION);
     raw.extend_from_slice(&seq.to_le_bytes());
+    raw.extend_from_slice(&session.to_le_bytes());
     raw.push(m.kind_of());
     raw.extend_from_slice(&m.encode_body());
     let crc = CRC.checksum(&raw);
@@ -311,8 +438,8 @@ fn frame_bytes<M: Wire>(seq: u16, m: &M) -> Vec<u8> {
     raw
 }
 
-fn wire<M: Wire>(seq: u16, m: &M) -> Vec<u8> {
-    let mut out = cobs::encode_vec(&frame_bytes(seq, m));
+fn wire<M: Wire>(seq: u16, session: u32, m: &M) -> Vec<u8> {
+    let mut out = cobs::encode_vec(&frame_bytes(seq, session, m));
     out.push(0);
     out
 }
@@ -332,32 +459,46 @@ fn parse<M: Wire>(raw: &[u8]) -> Result<Frame<M>, FrameError> {
         return Err(FrameError::Version(data[0]));
     }
     let seq = u16::from_le_bytes([data[1], data[2]]);
-    let message = M::decode_body(data[3], &data[4..])?;
-    Ok(Frame { seq, message })
+    let session = u32::from_le_bytes([data[3], data[4], data[5], data[6]]);
+    let message = M::decode_body(data[7], &data[HEADER..])?;
+    Ok(Frame { seq, session, message })
 }
 
 /// The decoded frame (before COBS) of a command, for documentation and tests.
 #[must_use]
-pub fn command_frame(seq: u16, c: &Command) -> Vec<u8> {
-    frame_bytes(seq, c)
+pub fn command_frame(seq: u16, session: u32, c: &Command) -> Vec<u8> {
+    frame_bytes(seq, session, c)
 }
 
 /// The decoded frame (before COBS) of a report.
 #[must_use]
-pub fn report_frame(seq: u16, r: &Report) -> Vec<u8> {
-    frame_bytes(seq, r)
+pub fn report_frame(seq: u16, session: u32, r: &Report) -> Vec<u8> {
+    frame_bytes(seq, session, r)
 }
 
 /// Bytes on the wire for a command: COBS-encoded frame and the 0x00 delimiter.
 #[must_use]
-pub fn encode_command(seq: u16, c: &Command) -> Vec<u8> {
-    wire(seq, c)
+pub fn encode_command(seq: u16, session: u32, c: &Command) -> Vec<u8> {
+    wire(seq, session, c)
 }
 
 /// Bytes on the wire for a report.
 #[must_use]
-pub fn encode_report(seq: u16, r: &Report) -> Vec<u8> {
-    wire(seq, r)
+pub fn encode_report(seq: u16, session: u32, r: &Report) -> Vec<u8> {
+    wire(seq, session, r)
+}
+
+/// The one wire frame a UDP datagram must hold: its bytes before the
+/// 0x00 that ends the datagram. A datagram with no 0x00 at its end, or
+/// another 0x00 inside, holds no frame: nothing is joined across datagrams.
+///
+/// # Errors
+/// [`FrameError::Datagram`].
+pub fn datagram_frame(datagram: &[u8]) -> Result<&[u8], FrameError> {
+    match datagram.split_last() {
+        Some((0, frame)) if !frame.is_empty() && !frame.contains(&0) => Ok(frame),
+        _ => Err(FrameError::Datagram),
+    }
 }
 
 /// Decodes one COBS-encoded frame (without its delimiter).
@@ -377,7 +518,7 @@ pub fn decode_report(encoded: &[u8]) -> Result<Frame<Report>, FrameError> {
 }
 
 fn unstuff(encoded: &[u8]) -> Result<Vec<u8>, FrameError> {
-    if encoded.len() > MAX_FRAME + MAX_FRAME / 254 + 2 {
+    if encoded.len() > MAX_WIRE - 1 {
         return Err(FrameError::TooLong);
     }
     if encoded.contains(&0) {
@@ -414,7 +555,7 @@ impl StreamDecoder {
                 self.buf.clear();
                 self.overflow = false;
             } else if !self.overflow {
-                if self.buf.len() >= MAX_FRAME + MAX_FRAME / 254 + 2 {
+                if self.buf.len() >= MAX_WIRE - 1 {
                     self.overflow = true;
                     self.buf.clear();
                 } else {
@@ -450,6 +591,7 @@ mod tests {
             fault_bits: 0,
             reason: reason::NONE,
             last_seq: 41,
+            flags: flags::REFERENCED,
             motors: std::array::from_fn(|i| MotorTelemetry {
                 motor_counts: 1000 * i as i32 - 2500,
                 magnetic_counts: 8000 * i as i32 - 20000,
@@ -466,7 +608,8 @@ mod tests {
     #[test]
     fn every_message_round_trips() {
         let cmds = [
-            Command::Hello,
+            Command::Hello { nonce: u64::MAX },
+            Command::MarkReferenced,
             Command::Heartbeat,
             Command::Enable,
             Command::Disable,
@@ -485,7 +628,7 @@ mod tests {
             },
         ];
         for (seq, c) in cmds.iter().enumerate() {
-            let w = encode_command(seq as u16, c);
+            let w = encode_command(seq as u16, 0xdead_beef, c);
             assert_eq!(w.last(), Some(&0));
             assert!(!w[..w.len() - 1].contains(&0));
             let f = decode_command(&w[..w.len() - 1]).unwrap();
@@ -493,33 +636,44 @@ mod tests {
                 f,
                 Frame {
                     seq: seq as u16,
+                    session: 0xdead_beef,
                     message: c.clone()
                 }
             );
         }
         let reps = [
             Report::HelloReply {
-                protocol_version: 1,
+                protocol_version: 2,
                 serial: "DSX-0001".into(),
                 firmware: [1, 2, 3],
+                boot_id: 7,
+                nonce: 1 << 40,
+                simulated: false,
             },
             Report::Telemetry(Box::new(sample_telemetry())),
             Report::Nack {
                 seq: 9,
-                reason: reason::ESTOP_COMMANDED,
+                reason: nack::ESTOPPED,
+            },
+            Report::HomeResult {
+                axis: 1,
+                outcome: home::FOUND,
+                peak_counts: -123_456,
+                amplitude: 900,
+                samples: 4000,
             },
         ];
         for r in &reps {
-            let w = encode_report(65535, r);
+            let w = encode_report(65535, 42, r);
             let f = decode_report(&w[..w.len() - 1]).unwrap();
             assert_eq!(f.message, *r);
-            assert_eq!(f.seq, 65535);
+            assert_eq!((f.seq, f.session), (65535, 42));
         }
     }
 
     #[test]
     fn a_flipped_bit_is_caught() {
-        let raw = command_frame(3, &Command::Enable);
+        let raw = command_frame(3, 9, &Command::Enable);
         for i in 0..raw.len() * 8 {
             let mut bad = raw.clone();
             bad[i / 8] ^= 1 << (i % 8);
@@ -530,10 +684,10 @@ mod tests {
     #[test]
     fn stream_decoder_splits_and_survives_garbage() {
         let mut bytes = vec![1, 2, 3, 0]; // garbage frame
-        bytes.extend(encode_command(1, &Command::Heartbeat));
+        bytes.extend(encode_command(1, 5, &Command::Heartbeat));
         bytes.extend(vec![7u8; 2000]); // over-long run
         bytes.push(0);
-        bytes.extend(encode_command(2, &Command::Enable));
+        bytes.extend(encode_command(2, 5, &Command::Enable));
         let mut d = StreamDecoder::new();
         // fed in two pieces, split mid-frame
         let mut got = d.commands(&bytes[..10]);
@@ -543,5 +697,77 @@ mod tests {
         assert_eq!(got[1].as_ref().unwrap().message, Command::Heartbeat);
         assert_eq!(got[2], Err(FrameError::TooLong));
         assert_eq!(got[3].as_ref().unwrap().seq, 2);
+    }
+
+    #[test]
+    fn only_the_canonical_encoding_of_a_body_is_accepted() {
+        // Home{axis 0, 0 counts, 5 cps}: postcard writes 00 00 05; 00 80 00 05
+        // is the same value with an over-long varint
+        let mut raw = vec![PROTOCOL_VERSION, 1, 0, 9, 0, 0, 0, 0x08, 0x00, 0x80, 0x00, 0x05];
+        let crc = CRC.checksum(&raw);
+        raw.extend_from_slice(&crc.to_le_bytes());
+        assert_eq!(parse::<Command>(&raw), Err(FrameError::Body(0x08)));
+        let good = command_frame(
+            1,
+            9,
+            &Command::Home {
+                axis: 0,
+                target: MotorTarget {
+                    position_counts: 0,
+                    max_velocity_cps: 5,
+                },
+            },
+        );
+        assert_eq!(&good[HEADER..good.len() - 4], &[0x00, 0x00, 0x05]);
+        assert!(parse::<Command>(&good).is_ok());
+    }
+
+    #[test]
+    fn a_datagram_holds_exactly_one_frame() {
+        let w = encode_command(1, 3, &Command::Heartbeat);
+        assert_eq!(datagram_frame(&w), Ok(&w[..w.len() - 1]));
+        assert_eq!(datagram_frame(&w[..w.len() - 1]), Err(FrameError::Datagram), "unterminated");
+        let mut two = w.clone();
+        two.extend_from_slice(&w);
+        assert_eq!(datagram_frame(&two), Err(FrameError::Datagram), "two frames");
+        assert_eq!(datagram_frame(&[0]), Err(FrameError::Datagram), "empty");
+        assert_eq!(datagram_frame(&[]), Err(FrameError::Datagram));
+    }
+
+    #[test]
+    fn the_largest_frame_fits_the_stated_limits() {
+        let serial: String = "S".repeat(MAX_SERIAL_BYTES);
+        let r = Report::HelloReply {
+            protocol_version: PROTOCOL_VERSION,
+            serial,
+            firmware: [255; 3],
+            boot_id: u32::MAX,
+            nonce: u64::MAX,
+            simulated: true,
+        };
+        let mut t = sample_telemetry();
+        t.unit_time_us = u32::MAX;
+        t.fault_bits = u32::MAX;
+        for m in &mut t.motors {
+            m.motor_counts = i32::MIN;
+            m.magnetic_counts = i32::MIN;
+            m.current_ma = i16::MIN;
+        }
+        for m in [Report::Telemetry(Box::new(t)), r] {
+            let f = report_frame(u16::MAX, u32::MAX, &m);
+            assert!(f.len() <= MAX_FRAME, "{} bytes", f.len());
+            assert!(encode_report(u16::MAX, u32::MAX, &m).len() <= MAX_WIRE);
+        }
+        // a serial of 33 bytes is refused
+        let long = Report::HelloReply {
+            protocol_version: PROTOCOL_VERSION,
+            serial: "S".repeat(MAX_SERIAL_BYTES + 1),
+            firmware: [0; 3],
+            boot_id: 1,
+            nonce: 0,
+            simulated: false,
+        };
+        let w = encode_report(0, 1, &long);
+        assert_eq!(decode_report(&w[..w.len() - 1]), Err(FrameError::Body(0x81)));
     }
 }

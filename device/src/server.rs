@@ -11,27 +11,34 @@ use std::net::{SocketAddr, UdpSocket};
 
 /// The unit's side of a transport.
 pub trait UnitPort {
-    /// Appends what arrived, without waiting.
+    /// Hands what arrived to `unit`, without waiting.
     ///
     /// # Errors
     /// I/O errors of the port.
-    fn read(&mut self, buf: &mut Vec<u8>) -> Result<(), LinkError>;
-    /// Sends wire bytes.
+    fn receive(&mut self, unit: &mut SimUnit) -> Result<(), LinkError>;
+    /// Sends what `unit` has to say (replies, telemetry) to its session's peer.
     ///
     /// # Errors
     /// I/O errors of the port.
-    fn write(&mut self, bytes: &[u8]) -> Result<(), LinkError>;
+    fn send(&mut self, unit: &mut SimUnit) -> Result<(), LinkError>;
 }
 
-/// A serial port, for the unit.
+/// A serial port, for the unit: a byte stream, one peer.
 pub struct SerialUnitPort(pub serialport::TTYPort);
 
 impl UnitPort for SerialUnitPort {
-    fn read(&mut self, buf: &mut Vec<u8>) -> Result<(), LinkError> {
-        read_available(&mut self.0, buf)
+    fn receive(&mut self, unit: &mut SimUnit) -> Result<(), LinkError> {
+        let mut buf = Vec::new();
+        let read = read_available(&mut self.0, &mut buf);
+        unit.receive(&buf);
+        read
     }
-    fn write(&mut self, bytes: &[u8]) -> Result<(), LinkError> {
-        match self.0.write_all(bytes) {
+    fn send(&mut self, unit: &mut SimUnit) -> Result<(), LinkError> {
+        let bytes = unit.take_output();
+        if bytes.is_empty() {
+            return Ok(());
+        }
+        match self.0.write_all(&bytes) {
             Ok(()) => Ok(()),
             // nobody on the other end yet, or its buffer is full: the
             // frames are lost, as on a real line
@@ -41,10 +48,17 @@ impl UnitPort for SerialUnitPort {
     }
 }
 
-/// A UDP socket, answering whoever last sent a datagram.
+/// Senders a UDP unit tells apart (each a peer number for the unit's
+/// session rules); the oldest is forgotten past this many.
+const UDP_PEERS_KEPT: usize = 64;
+
+/// A UDP socket, for the unit: one frame a datagram, each sender a peer;
+/// replies and telemetry go to the current session's peer only.
 pub struct UdpUnitPort {
     socket: UdpSocket,
-    peer: Option<SocketAddr>,
+    /// (address, peer number), oldest first.
+    peers: Vec<(SocketAddr, u64)>,
+    next_peer: u64,
 }
 
 impl UdpUnitPort {
@@ -54,7 +68,11 @@ impl UdpUnitPort {
     /// [`LinkError::Open`] naming the address.
     pub fn bind(addr: SocketAddr) -> Result<Self, LinkError> {
         let socket = crate::link::nonblocking_udp(addr, &format!("UDP {addr}"))?;
-        Ok(Self { socket, peer: None })
+        Ok(Self {
+            socket,
+            peers: Vec::new(),
+            next_peer: 1,
+        })
     }
 
     /// The bound address.
@@ -64,28 +82,43 @@ impl UdpUnitPort {
     pub fn local_addr(&self) -> Result<SocketAddr, LinkError> {
         Ok(self.socket.local_addr()?)
     }
+
+    fn peer_of(&mut self, from: SocketAddr) -> u64 {
+        if let Some((_, id)) = self.peers.iter().find(|(a, _)| *a == from) {
+            return *id;
+        }
+        if self.peers.len() >= UDP_PEERS_KEPT {
+            self.peers.remove(0);
+        }
+        let id = self.next_peer;
+        self.next_peer += 1;
+        self.peers.push((from, id));
+        id
+    }
 }
 
 impl UnitPort for UdpUnitPort {
-    fn read(&mut self, buf: &mut Vec<u8>) -> Result<(), LinkError> {
+    fn receive(&mut self, unit: &mut SimUnit) -> Result<(), LinkError> {
         let mut d = [0u8; 2048];
         loop {
             match self.socket.recv_from(&mut d) {
                 Ok((n, from)) => {
-                    self.peer = Some(from);
-                    buf.extend_from_slice(&d[..n]);
+                    let peer = self.peer_of(from);
+                    unit.receive_datagram(peer, &d[..n]);
                 }
-                Err(e) if crate::link::nothing_now(&e) => {
-                    return Ok(());
-                }
+                Err(e) if crate::link::nothing_now(&e) => return Ok(()),
                 Err(e) => return Err(e.into()),
             }
         }
     }
-    fn write(&mut self, bytes: &[u8]) -> Result<(), LinkError> {
-        let Some(peer) = self.peer else { return Ok(()) };
+    fn send(&mut self, unit: &mut SimUnit) -> Result<(), LinkError> {
+        let bytes = unit.take_output();
+        let Some(peer) = unit.session_peer() else { return Ok(()) };
+        let Some(&(addr, _)) = self.peers.iter().find(|(_, id)| *id == peer) else {
+            return Ok(());
+        };
         for frame in bytes.split_inclusive(|&b| b == 0) {
-            match self.socket.send_to(frame, peer) {
+            match self.socket.send_to(frame, addr) {
                 Ok(_) => {}
                 Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::ConnectionRefused) => {}
                 Err(e) => return Err(e.into()),
@@ -95,9 +128,10 @@ impl UnitPort for UdpUnitPort {
     }
 }
 
-/// Serves `unit` on `port` until `stop()` says so: reads commands, moves
-/// the unit to `now_us()`, writes its replies and telemetry, then `pause()`s.
-/// Port errors are passed to `on_error` and the loop goes on: a garbled or
+/// Serves `unit` on `port` until `stop()` says so: hands it what arrived,
+/// moves it to `now_us()`, sends its replies and telemetry, lets `between`
+/// look at it or change it (a power cycle, a fault), then `pause()`s. Port
+/// errors are passed to `on_error` and the loop goes on: a garbled or
 /// absent console never stops the unit.
 pub fn serve(
     port: &mut dyn UnitPort,
@@ -106,24 +140,20 @@ pub fn serve(
     pause: &mut dyn FnMut(),
     stop: &dyn Fn() -> bool,
     on_error: &mut dyn FnMut(&LinkError),
+    between: &mut dyn FnMut(&mut SimUnit),
 ) {
-    let mut buf = Vec::with_capacity(4096);
     while !stop() {
-        buf.clear();
-        if let Err(e) = port.read(&mut buf) {
+        if let Err(e) = port.receive(unit) {
             on_error(&e);
         }
-        unit.receive(&buf);
         let t = now_us();
         if t > unit.now_us() {
             unit.advance(t - unit.now_us());
         }
-        let out = unit.take_output();
-        if !out.is_empty()
-            && let Err(e) = port.write(&out)
-        {
+        if let Err(e) = port.send(unit) {
             on_error(&e);
         }
+        between(unit);
         pause();
     }
 }

@@ -5,25 +5,60 @@
 //!   limits, and gear backlash between motor and output;
 //! - per motor a built-in encoder on the motor shaft (incremental, zero at
 //!   power-up) and an AS5048B magnetic encoder on the gear output it drives
-//!   (quantised, noisy, with field magnitude and diagnostics, reading
-//!   `motor / G` behind the backlash), both tracked across turns;
+//!   (quantised, noisy, with field magnitude and diagnostics): its raw
+//!   14-bit angle is absolute within an output turn, its count is tracked
+//!   across turns from zero at power-up;
 //! - a DRV5055 hall sensor on each translation (lead) axis, with a field
-//!   bump whose peak is the axis' origin, hidden from the console (seeded);
-//! - hidden, seeded zero offsets of every motor, so that calibration has
-//!   something real to find ([`SimUnit::truth`]);
+//!   bump whose peak is the axis' origin;
+//! - what makes one unit itself, the same at every power-up: its serial,
+//!   the raw angle of each magnet at the joint's zero, the direction of each
+//!   gear train ([`HiddenTruth`]); and what each power-up changes: the pose
+//!   it wakes in (counts at zero there), its boot identifier, its reference
+//!   lost ([`SimUnit::power_cycle`]);
+//! - the unit's session rules (protocol version 2): a Hello with a fresh
+//!   nonce opens a session, commands are taken only in the current session
+//!   and in sequence, a Hello nonce is never taken twice, and while a
+//!   session is live no other peer may open one;
 //! - the unit's own watchdog: drives off 100 ms after the last valid command;
 //! - unit-side faults to inject: motor stall, encoder loss, hall missing,
-//!   slipping gear (encoder/motor disagreement), weak magnet, a magnetic
-//!   encoder mounted reversed.
+//!   slipping gear (encoder/motor disagreement), weak magnet, a reversed gear
+//!   train, a hall sensor moved off its calibrated place.
 //!
 //! Time never comes from a clock here: [`SimUnit::advance`] moves it.
 
-use crate::protocol::{self, Command, MotorTarget, MotorTelemetry, Report, StreamDecoder, Telemetry, UnitState, diag, fault, reason};
+use crate::protocol::{
+    self, Command, Frame, MotorTarget, MotorTelemetry, Report, StreamDecoder, Telemetry, UnitState, diag, fault, flags, home, nack, reason,
+};
+use dissector_core::{Joints, Robot};
+use std::collections::VecDeque;
 
-/// Magnetic-encoder counts per motor turn (AS5048B).
+/// Magnetic-encoder counts per turn (AS5048B).
 pub const MAGNETIC_CPT: f64 = 16384.0;
 /// Motors whose output is a translation (lead screws): proximal, distal.
 pub const LEAD_MOTORS: [usize; 2] = [2, 5];
+/// The peer of a serial line (there is only one).
+pub const SERIAL_PEER: u64 = 0;
+/// A session with a valid command this recently is live: no other peer may
+/// open one.
+pub const SESSION_HOLD_US: u64 = 1_000_000;
+/// Hello nonces remembered (and refused if seen again) since power-up.
+pub const NONCES_KEPT: usize = 256;
+/// A hall input at a rail (0 or 4095) this long with drives on is a missing
+/// sensor.
+pub const HALL_RAIL_US: u64 = 100_000;
+
+/// Where a unit wakes up.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PowerOn {
+    /// At the joints' zero (a unit parked there before it was switched off).
+    AtZero,
+    /// Within a few motor turns of the zero (parked by hand, roughly).
+    NearZero,
+    /// Anywhere within the joint ranges (moved while switched off).
+    Random,
+    /// Where it was when switched off (a power cycle without moving it).
+    AsLeft,
+}
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimConfig {
@@ -53,16 +88,23 @@ pub struct SimConfig {
     pub hall_amplitude: f64,
     pub hall_width_counts: f64,
     pub hall_noise: f64,
-    /// Range of the hidden offsets: motor zeros within +- this (motor
-    /// counts from power-up).
+    /// The HelloReply says "simulated" (false: the unit poses as hardware,
+    /// to try what the console does with a simulated calibration on it).
+    pub reports_simulated: bool,
+    /// [`PowerOn::NearZero`]: motors within +- this many counts of the
+    /// joints' zero.
     pub hidden_offset_range_counts: f64,
+    /// The raw angle of each spline magnet at its joint's zero is keyed by
+    /// design at [`dissector_core::calibration::NOMINAL_SPLINE_ZERO_ANGLE`],
+    /// within +- this many counts (assembly scatter).
+    pub magnet_key_scatter_counts: f64,
 }
 
 impl Default for SimConfig {
     fn default() -> Self {
         Self {
             serial: "SIM-0001".into(),
-            firmware: [0, 1, 0],
+            firmware: [0, 2, 0],
             telemetry_period_us: 2000,
             physics_period_us: 250,
             watchdog_us: 100_000,
@@ -77,40 +119,55 @@ impl Default for SimConfig {
             hall_amplitude: 900.0,
             hall_width_counts: 16384.0,
             hall_noise: 1.5,
+            reports_simulated: true,
             hidden_offset_range_counts: 16384.0 * 3.0,
+            magnet_key_scatter_counts: 16384.0 / 360.0,
         }
     }
 }
 
-/// What the console cannot see and calibration must find.
+/// What the console cannot see and calibration and homing must find.
 #[derive(Debug, Clone, PartialEq)]
 pub struct HiddenTruth {
-    /// Motor position (magnetic counts from power-up) at which the joint is
-    /// at its true zero.
+    /// Motor position (motor counts from this power-up, 16384 a turn) at
+    /// which the joint is at its zero.
     pub zero_counts: [f64; 6],
-    /// Output position (lead-motor counts, behind the backlash) of each hall
-    /// peak: the translation origin, so the lead motors' zeros.
+    /// Output position (lead-motor counts from this power-up, behind the
+    /// backlash) of each hall peak: the translation origin, so the lead
+    /// motors' zeros (unless a hall sensor was moved: [`UnitFault::HallMoved`]).
     pub hall_origin_counts: [f64; 2],
-    /// Offset of each magnet's raw angle against the motor's zero.
-    pub magnet_phase_counts: [f64; 6],
+    /// The raw angle (AS5048B counts, 0 … 16384) each magnet reads when its
+    /// output is at the joint's zero: the unit's own, at every power-up.
+    pub magnet_zero_angle: [f64; 6],
+    /// Direction of each gear train: +1 when the output turns with its
+    /// motor, -1 when against it.
+    pub direction: [f64; 6],
+    /// The joints the unit woke up at.
+    pub power_on_joints: Joints,
 }
 
 /// Unit-side faults the simulator can inject.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum UnitFault {
     /// The motor is blocked: it does not move, its current saturates.
     Stall(usize),
     /// The magnetic encoder stops answering (CORDIC overflow, no field).
     EncoderLoss(usize),
-    /// The hall sensor of a lead axis reads flat.
+    /// The hall sensor of a lead axis is unplugged (its input reads 0).
     HallMissing(usize),
     /// The gear slips: the magnetic encoder follows only part of the motion.
     Slip(usize),
+    /// The gear slips as [`UnitFault::Slip`], but the unit does not notice
+    /// (a firmware without the check): only the console's cross-check can.
+    SilentSlip(usize),
     /// The magnet is too weak (low magnitude, COMP high).
     WeakMagnet(usize),
-    /// The magnetic encoder is mounted reversed: it counts against the
-    /// motor.
+    /// The gear train turns its output against the motor (a reversed
+    /// motor direction): calibration must find it.
     ReversedEncoder(usize),
+    /// The hall sensor of a lead axis sits this many mm off where it was
+    /// when the unit was calibrated.
+    HallMoved(usize, f64),
 }
 
 #[derive(Debug, Clone, Default)]
@@ -118,6 +175,7 @@ struct SimMotor {
     /// Motor shaft position, magnetic counts from power-up.
     pos: f64,
     vel: f64,
+    /// Output position behind the backlash, motor counts from power-up.
     out: f64,
     target: f64,
     vel_limit: f64,
@@ -130,17 +188,30 @@ struct SimMotor {
     stall: bool,
     encoder_loss: bool,
     slipping: bool,
+    silent_slip: bool,
     weak_magnet: bool,
-    reversed: bool,
 }
 
-/// One homing sweep in progress.
-#[derive(Debug, Clone, Copy)]
+/// One homing sweep in progress: (magnetic count of the lead, hall) pairs.
+#[derive(Debug, Clone)]
 struct Homing {
     axis: usize,
-    hall_min: u16,
-    hall_max: u16,
+    samples: Vec<(f64, f64)>,
 }
+
+/// The session the unit serves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Session {
+    id: u32,
+    nonce: u64,
+    peer: u64,
+    last_seq: Option<u16>,
+    last_valid_us: u64,
+}
+
+/// Samples a Home sweep keeps: past this every other one is dropped (the
+/// sweep's resolution halves, its span is kept).
+const HOME_SAMPLES_MAX: usize = 60_000;
 
 /// The simulated unit.
 #[derive(Debug)]
@@ -153,38 +224,52 @@ pub struct SimUnit {
     state: UnitState,
     fault_bits: u32,
     reason: u16,
-    last_seq: Option<u16>,
-    last_valid_us: u64,
+    boot_id: u32,
+    referenced: bool,
+    session: Option<Session>,
+    seen_nonces: VecDeque<u64>,
     tx_seq: u16,
     motors: [SimMotor; 6],
+    /// Output position of each motor at power-up, output counts from the
+    /// joint's zero (the physical pose the unit woke in).
+    abs0: [f64; 6],
     hall_missing: [bool; 2],
+    hall_moved_mm: [f64; 2],
+    hall_rail_us: [u64; 2],
     homing: Option<Homing>,
     truth: HiddenTruth,
     decoder: StreamDecoder,
     out: Vec<u8>,
     /// Frames dropped as invalid (bad CRC, COBS, …).
     pub rejected_frames: u64,
+    /// Valid frames of no current session, of another session or peer, or
+    /// out of sequence: dropped.
+    pub foreign_frames: u64,
+    /// Hellos whose nonce was taken before (replayed): refused.
+    pub replayed_hellos: u64,
+    /// Hellos from another peer while a session was live: refused.
+    pub refused_hellos: u64,
+}
+
+/// A deterministic 64-bit mix (splitmix64), for seeds made of strings.
+fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+fn identity_seed(serial: &str) -> u64 {
+    serial.bytes().fold(0x5157_0001, |h, b| mix(h ^ u64::from(b)))
 }
 
 impl SimUnit {
-    /// A unit with hidden offsets drawn from `seed`.
+    /// A unit to calibrate: its identity (magnet angles, gear directions)
+    /// follows its serial, and it wakes near the joints' zero, its offsets
+    /// and noise drawn from `seed`.
     #[must_use]
     pub fn new(cfg: SimConfig, seed: u64) -> Self {
-        let mut rng = fastrand::Rng::with_seed(seed);
-        let r = cfg.hidden_offset_range_counts;
-        let draw = |rng: &mut fastrand::Rng| (rng.f64() * 2.0 - 1.0) * r;
-        let zero_counts: [f64; 6] = std::array::from_fn(|_| draw(&mut rng));
-        let hall_origin_counts = [zero_counts[LEAD_MOTORS[0]], zero_counts[LEAD_MOTORS[1]]];
-        let magnet_phase_counts = std::array::from_fn(|_| rng.f64() * MAGNETIC_CPT);
-        Self::with_truth(
-            cfg,
-            seed,
-            HiddenTruth {
-                zero_counts,
-                hall_origin_counts,
-                magnet_phase_counts,
-            },
-        )
+        Self::build(cfg, seed, PowerOn::NearZero, false)
     }
 
     /// A unit with hidden offsets from `seed` and the serial `SIM-<seed>`
@@ -200,47 +285,139 @@ impl SimUnit {
         )
     }
 
-    /// A unit whose motors power up at the joints' true zero and whose hall
-    /// origins sit there too: the unit demo mode ships a calibration for.
+    /// The unit demo mode ships a calibration for: its magnets read 0 at
+    /// the joints' zero, its gears turn with their motors, and it wakes at
+    /// the zero.
     #[must_use]
     pub fn calibrated(cfg: SimConfig, seed: u64) -> Self {
-        Self::with_truth(
-            cfg,
-            seed,
-            HiddenTruth {
-                zero_counts: [0.0; 6],
-                hall_origin_counts: [0.0; 2],
-                magnet_phase_counts: [0.0; 6],
-            },
-        )
+        Self::build(cfg, seed, PowerOn::AtZero, true)
     }
 
-    fn with_truth(cfg: SimConfig, seed: u64, truth: HiddenTruth) -> Self {
-        let rng = fastrand::Rng::with_seed(seed ^ 0x5157_0000);
+    /// A unit of identity `serial` (as [`SimUnit::new`]) waking as `power_on` says.
+    #[must_use]
+    pub fn powered_on(cfg: SimConfig, seed: u64, power_on: PowerOn) -> Self {
+        Self::build(cfg, seed, power_on, false)
+    }
+
+    fn build(cfg: SimConfig, seed: u64, power_on: PowerOn, ideal: bool) -> Self {
+        let mut id = fastrand::Rng::with_seed(identity_seed(&cfg.serial));
+        let nominal = f64::from(dissector_core::calibration::NOMINAL_SPLINE_ZERO_ANGLE);
+        let scatter = cfg.magnet_key_scatter_counts;
+        let magnet_zero_angle: [f64; 6] = std::array::from_fn(|m| {
+            let r = id.f64();
+            if ideal {
+                0.0
+            } else if m == 0 || m == 3 {
+                (nominal + (2.0 * r - 1.0) * scatter).rem_euclid(MAGNETIC_CPT)
+            } else {
+                (r * MAGNETIC_CPT).floor()
+            }
+        });
         let mut unit = Self {
             next_physics_us: 0,
             next_telemetry_us: 0,
-            cfg,
-            rng,
+            rng: fastrand::Rng::with_seed(seed ^ 0x5157_0000),
             now_us: 0,
             state: UnitState::Idle,
             fault_bits: 0,
             reason: reason::NONE,
-            last_seq: None,
-            last_valid_us: 0,
+            boot_id: 0,
+            referenced: false,
+            session: None,
+            seen_nonces: VecDeque::new(),
             tx_seq: 0,
             motors: Default::default(),
+            abs0: [0.0; 6],
             hall_missing: [false; 2],
+            hall_moved_mm: [0.0; 2],
+            hall_rail_us: [0; 2],
             homing: None,
-            truth,
+            truth: HiddenTruth {
+                zero_counts: [0.0; 6],
+                hall_origin_counts: [0.0; 2],
+                magnet_zero_angle,
+                direction: [1.0; 6],
+                power_on_joints: Joints::default(),
+            },
             decoder: StreamDecoder::new(),
             out: Vec::new(),
             rejected_frames: 0,
+            foreign_frames: 0,
+            replayed_hellos: 0,
+            refused_hellos: 0,
+            cfg,
         };
-        for m in &mut unit.motors {
-            m.vel_limit = unit.cfg.max_velocity_cps;
-        }
+        unit.power_cycle(power_on, seed);
         unit
+    }
+
+    /// Switches the unit off and on again: it wakes as `power_on` says, its
+    /// counts at zero there, with a new boot identifier (from `seed`), no
+    /// session, drives off, its reference lost. What makes it this unit
+    /// (magnets, gears) and its injected faults stay.
+    pub fn power_cycle(&mut self, power_on: PowerOn, seed: u64) {
+        let mut rng = fastrand::Rng::with_seed(mix(seed ^ 0xB007));
+        let robot = Robot::default();
+        let k = MAGNETIC_CPT / std::f64::consts::TAU;
+        let joint_outputs = |j: &Joints| -> [f64; 6] { robot.gear_outputs(&robot.in_force(j)).map(|o| o * k) };
+        let physical_now: [f64; 6] = std::array::from_fn(|m| self.abs0[m] + self.physical_moved(m));
+        let abs0: [f64; 6] = match power_on {
+            PowerOn::AtZero => [0.0; 6],
+            PowerOn::NearZero => {
+                let r = self.cfg.hidden_offset_range_counts;
+                std::array::from_fn(|m| -(rng.f64() * 2.0 - 1.0) * r / self.cfg.gear_ratio[m] * self.truth.direction[m])
+            }
+            PowerOn::Random => {
+                let ranges = robot.joints.as_array();
+                let v: [f64; 6] = std::array::from_fn(|i| ranges[i].min + rng.f64() * (ranges[i].max - ranges[i].min));
+                joint_outputs(&Joints::from_vector(&nalgebra::Vector6::from_row_slice(&v)))
+            }
+            PowerOn::AsLeft => physical_now,
+        };
+        self.abs0 = abs0;
+        let out_rad: [f64; 6] = std::array::from_fn(|m| abs0[m] / k);
+        self.truth.power_on_joints = robot.joints_from_gear_outputs(&out_rad);
+        for (m, motor) in self.motors.iter_mut().enumerate() {
+            *motor = SimMotor {
+                vel_limit: self.cfg.max_velocity_cps,
+                stall: motor.stall,
+                encoder_loss: motor.encoder_loss,
+                slipping: motor.slipping,
+                silent_slip: motor.silent_slip,
+                weak_magnet: motor.weak_magnet,
+                ..SimMotor::default()
+            };
+            self.truth.zero_counts[m] = -self.truth.direction[m] * self.cfg.gear_ratio[m] * abs0[m];
+        }
+        self.place_hall_origins();
+        self.state = UnitState::Idle;
+        self.fault_bits = 0;
+        self.reason = reason::NONE;
+        self.referenced = false;
+        self.session = None;
+        self.seen_nonces.clear();
+        self.homing = None;
+        self.hall_rail_us = [0; 2];
+        self.decoder = StreamDecoder::new();
+        self.out.clear();
+        self.boot_id = rng.u32(1..);
+        self.next_physics_us = self.now_us;
+        self.next_telemetry_us = self.now_us;
+    }
+
+    fn place_hall_origins(&mut self) {
+        let t = Robot::default().transmission;
+        for (a, &lead) in LEAD_MOTORS.iter().enumerate() {
+            let pitch = if a == 0 { t.proximal.lead_pitch_mm } else { t.distal.lead_pitch_mm };
+            let moved = self.hall_moved_mm[a] / pitch * MAGNETIC_CPT * self.cfg.gear_ratio[lead];
+            self.truth.hall_origin_counts[a] = self.truth.zero_counts[lead] + self.truth.direction[lead] * moved;
+        }
+    }
+
+    /// How far motor `m`'s output has physically moved since power-up,
+    /// output counts.
+    fn physical_moved(&self, m: usize) -> f64 {
+        self.truth.direction[m] * self.motors[m].out / self.cfg.gear_ratio[m]
     }
 
     #[must_use]
@@ -259,13 +436,35 @@ impl SimUnit {
     pub fn config(&self) -> &SimConfig {
         &self.cfg
     }
+    #[must_use]
+    pub fn boot_id(&self) -> u32 {
+        self.boot_id
+    }
+    /// Sets this power-up's boot identifier (a unit run as a process draws
+    /// it from the system's entropy, as hardware would: never twice the
+    /// same, whatever its seed). 0 is not a boot identifier: ignored.
+    pub fn set_boot_id(&mut self, id: u32) {
+        if id != 0 {
+            self.boot_id = id;
+        }
+    }
+    #[must_use]
+    pub fn referenced(&self) -> bool {
+        self.referenced
+    }
+    /// The peer of the current session, if any (where replies and telemetry go).
+    #[must_use]
+    pub fn session_peer(&self) -> Option<u64> {
+        self.session.map(|s| s.peer)
+    }
     /// True motor position (counts from power-up), for tests.
     #[must_use]
     pub fn motor_position_counts(&self, motor: usize) -> f64 {
         self.motors[motor].pos
     }
-    /// True gear-output position (motor counts, behind the backlash): where
-    /// the tube really is, what an operator watching it sees.
+    /// True gear-output position (motor counts from power-up, behind the
+    /// backlash): where the tube really is, what an operator watching it
+    /// sees.
     #[must_use]
     pub fn output_position_counts(&self, motor: usize) -> f64 {
         self.motors[motor].out
@@ -275,6 +474,35 @@ impl SimUnit {
     pub fn motor_velocity_cps(&self, motor: usize) -> f64 {
         self.motors[motor].vel
     }
+    /// The calibration a perfect wizard would write for this unit (its
+    /// magnets' true angles at the joints' zeros, its gears' true
+    /// directions), sealed: for tests about what comes after calibration.
+    #[must_use]
+    pub fn true_calibration(&self, robot: &Robot) -> dissector_core::calibration::CalibrationFile {
+        let [a, b, f] = self.cfg.firmware;
+        let firmware = format!("{a}.{b}.{f}");
+        let mut c = dissector_core::calibration::CalibrationFile::identity(robot, &self.cfg.serial, &firmware, protocol::PROTOCOL_VERSION);
+        c.created_utc = "2026-12-16T00:00:00Z".into();
+        c.simulated = true;
+        for (m, mc) in c.motors.iter_mut().enumerate() {
+            mc.zero_angle_counts = self.truth.magnet_zero_angle[m];
+            mc.sign = self.truth.direction[m] as i32;
+            mc.zero_from = if m == 2 || m == 5 { "hall" } else { "operator" }.into();
+        }
+        for h in &mut c.hall {
+            h.amplitude = self.cfg.hall_amplitude;
+        }
+        c.sealed()
+    }
+
+    /// The joints the tube is really at (from the true gear outputs): what
+    /// homing must find.
+    #[must_use]
+    pub fn true_joints(&self) -> Joints {
+        let k = std::f64::consts::TAU / MAGNETIC_CPT;
+        let out: [f64; 6] = std::array::from_fn(|m| (self.abs0[m] + self.physical_moved(m)) * k);
+        Robot::default().joints_from_gear_outputs(&out)
+    }
 
     pub fn inject(&mut self, f: UnitFault) {
         match f {
@@ -282,21 +510,42 @@ impl SimUnit {
             UnitFault::EncoderLoss(m) => self.motors[m % 6].encoder_loss = true,
             UnitFault::HallMissing(a) => self.hall_missing[a % 2] = true,
             UnitFault::Slip(m) => self.motors[m % 6].slipping = true,
+            UnitFault::SilentSlip(m) => self.motors[m % 6].silent_slip = true,
             UnitFault::WeakMagnet(m) => self.motors[m % 6].weak_magnet = true,
-            UnitFault::ReversedEncoder(m) => self.motors[m % 6].reversed = true,
+            UnitFault::ReversedEncoder(m) => {
+                // a different gear train: the zero moves with it
+                let m = m % 6;
+                self.truth.direction[m] = -self.truth.direction[m];
+                self.truth.zero_counts[m] = -self.truth.zero_counts[m];
+                self.place_hall_origins();
+            }
+            UnitFault::HallMoved(a, mm) => {
+                self.hall_moved_mm[a % 2] = mm;
+                self.place_hall_origins();
+            }
         }
     }
 
-    /// Bytes from the console, handled at the current time. Garbage is
-    /// counted and dropped; it never stops the unit.
+    /// Bytes from the console on a serial line (a stream: frames end at
+    /// 0x00), handled at the current time. Garbage is counted and dropped;
+    /// it never stops the unit.
     pub fn receive(&mut self, bytes: &[u8]) {
         let mut frames = Vec::new();
         self.decoder.push(bytes, |f| frames.push(f.and_then(protocol::decode_command)));
         for f in frames {
             match f {
-                Ok(frame) => self.handle(frame.seq, frame.message),
+                Ok(frame) => self.handle(SERIAL_PEER, frame),
                 Err(_) => self.rejected_frames += 1,
             }
+        }
+    }
+
+    /// One UDP datagram from `peer` (a number the port gives each sender):
+    /// exactly one frame, or it is dropped.
+    pub fn receive_datagram(&mut self, peer: u64, datagram: &[u8]) {
+        match protocol::datagram_frame(datagram).and_then(protocol::decode_command) {
+            Ok(frame) => self.handle(peer, frame),
+            Err(_) => self.rejected_frames += 1,
         }
     }
 
@@ -306,7 +555,8 @@ impl SimUnit {
     }
 
     fn send(&mut self, r: &Report) {
-        let bytes = protocol::encode_report(self.tx_seq, r);
+        let Some(session) = self.session else { return };
+        let bytes = protocol::encode_report(self.tx_seq, session.id, r);
         self.tx_seq = self.tx_seq.wrapping_add(1);
         self.out.extend_from_slice(&bytes);
     }
@@ -316,7 +566,8 @@ impl SimUnit {
     }
 
     fn latch(&mut self, bit: u32, why: u16) {
-        self.state = if bit == fault::ESTOP {
+        // an e-stop stays an e-stop: a fault found meanwhile only adds its bit
+        self.state = if bit == fault::ESTOP || self.state == UnitState::EStopped {
             UnitState::EStopped
         } else {
             UnitState::Faulted
@@ -325,7 +576,11 @@ impl SimUnit {
         if self.reason == reason::NONE {
             self.reason = why;
         }
-        self.homing = None;
+        if bit & (fault::ENCODER_LOSS | fault::ENCODER_MISMATCH) != 0 {
+            // counts lost: what homing referenced is gone
+            self.referenced = false;
+        }
+        self.end_homing(home::ABORTED);
     }
 
     fn hold_here(&mut self) {
@@ -335,30 +590,108 @@ impl SimUnit {
         }
     }
 
-    fn handle(&mut self, seq: u16, cmd: Command) {
-        // A Hello starts a session: any sequence number is taken.
-        if cmd != Command::Hello
-            && let Some(last) = self.last_seq
+    /// Why a motion command is refused now, if it is.
+    fn refusal(&self) -> Option<u16> {
+        match self.state {
+            UnitState::Enabled => None,
+            UnitState::Idle => Some(nack::NOT_ENABLED),
+            UnitState::Homing => Some(nack::HOMING),
+            UnitState::EStopped => Some(nack::ESTOPPED),
+            UnitState::Faulted => Some(nack::FAULTED),
+        }
+    }
+
+    fn hello(&mut self, peer: u64, nonce: u64) {
+        if let Some(s) = self.session
+            && s.nonce == nonce
+            && s.peer == peer
         {
+            // the same Hello again (resent before the reply arrived): the same answer
+            self.hello_reply(nonce);
+            return;
+        }
+        if self.seen_nonces.contains(&nonce) {
+            self.replayed_hellos += 1;
+            return;
+        }
+        if let Some(s) = self.session
+            && s.peer != peer
+            && self.now_us.saturating_sub(s.last_valid_us) < SESSION_HOLD_US
+        {
+            self.refused_hellos += 1;
+            return;
+        }
+        if self.seen_nonces.len() >= NONCES_KEPT {
+            self.seen_nonces.pop_front();
+        }
+        self.seen_nonces.push_back(nonce);
+        let old = self.session.map_or(0, |s| s.id);
+        let mut id = self.rng.u32(1..);
+        while id == old {
+            id = self.rng.u32(1..);
+        }
+        // a new session starts with the drives off: nobody inherits motion
+        if self.drives_on() {
+            self.state = UnitState::Idle;
+            self.end_homing(home::ABORTED);
+        }
+        self.session = Some(Session {
+            id,
+            nonce,
+            peer,
+            last_seq: None,
+            last_valid_us: self.now_us,
+        });
+        self.hello_reply(nonce);
+    }
+
+    fn hello_reply(&mut self, nonce: u64) {
+        let r = Report::HelloReply {
+            protocol_version: protocol::PROTOCOL_VERSION,
+            serial: self.cfg.serial.clone(),
+            firmware: self.cfg.firmware,
+            boot_id: self.boot_id,
+            nonce,
+            simulated: self.cfg.reports_simulated,
+        };
+        self.send(&r);
+    }
+
+    fn handle(&mut self, peer: u64, frame: Frame<Command>) {
+        let Frame { seq, session, message } = frame;
+        if let Command::Hello { nonce } = message {
+            if session == 0 {
+                self.hello(peer, nonce);
+            } else {
+                self.foreign_frames += 1;
+            }
+            return;
+        }
+        // only the current session's peer, in its session, in sequence
+        let Some(s) = self.session.as_mut().filter(|s| s.id == session && s.peer == peer) else {
+            self.foreign_frames += 1;
+            return;
+        };
+        if let Some(last) = s.last_seq {
             let ahead = seq.wrapping_sub(last);
             if ahead == 0 || ahead > 32767 {
+                self.foreign_frames += 1;
                 return; // duplicate or stale
             }
         }
-        self.last_seq = Some(seq);
-        self.last_valid_us = self.now_us;
-        match cmd {
-            Command::Hello => {
-                let r = Report::HelloReply {
-                    protocol_version: protocol::PROTOCOL_VERSION,
-                    serial: self.cfg.serial.clone(),
-                    firmware: self.cfg.firmware,
-                };
-                self.send(&r);
-            }
-            Command::Heartbeat => {}
+        s.last_seq = Some(seq);
+        s.last_valid_us = self.now_us;
+        match message {
+            Command::Hello { .. } | Command::Heartbeat => {}
             Command::Enable => match self.state {
-                UnitState::EStopped | UnitState::Faulted => self.send(&Report::Nack { seq, reason: self.reason }),
+                UnitState::EStopped => self.send(&Report::Nack {
+                    seq,
+                    reason: nack::ESTOPPED,
+                }),
+                UnitState::Faulted => self.send(&Report::Nack {
+                    seq,
+                    reason: nack::FAULTED,
+                }),
                 UnitState::Idle => {
                     self.hold_here();
                     self.state = UnitState::Enabled;
@@ -368,47 +701,84 @@ impl SimUnit {
             Command::Disable => {
                 if self.drives_on() {
                     self.state = UnitState::Idle;
-                    self.homing = None;
+                    self.end_homing(home::ABORTED);
                 }
             }
             Command::EStop => self.latch(fault::ESTOP, reason::ESTOP_COMMANDED),
             Command::ResetEStop => {
+                self.end_homing(home::ABORTED);
                 self.state = UnitState::Idle;
                 self.fault_bits = 0;
                 self.reason = reason::NONE;
-                self.homing = None;
                 for m in &mut self.motors {
                     m.stalled_for_us = 0;
                 }
+                self.hall_rail_us = [0; 2];
             }
-            Command::MotorTargets(t) => {
-                if self.state == UnitState::Enabled {
+            Command::MotorTargets(t) => match self.refusal() {
+                None => {
                     for (m, t) in self.motors.iter_mut().zip(t) {
-                        m.target = f64::from(t.position_counts);
-                        m.vel_limit = f64::from(t.max_velocity_cps).min(self.cfg.max_velocity_cps);
+                        apply_target(m, &t, self.cfg.max_velocity_cps);
                     }
-                } else {
-                    self.send(&Report::Nack { seq, reason: self.reason });
                 }
-            }
-            Command::Home { axis, target } => {
-                if self.state == UnitState::Enabled {
+                Some(why) => self.send(&Report::Nack { seq, reason: why }),
+            },
+            Command::Home { axis, target } => match self.refusal() {
+                None => {
                     let a = usize::from(axis);
                     self.hold_here();
                     let m = &mut self.motors[LEAD_MOTORS[a]];
                     apply_target(m, &target, self.cfg.max_velocity_cps);
-                    let h = self.hall_raw(a);
                     self.homing = Some(Homing {
                         axis: a,
-                        hall_min: h,
-                        hall_max: h,
+                        samples: Vec::new(),
                     });
                     self.state = UnitState::Homing;
-                } else {
-                    self.send(&Report::Nack { seq, reason: self.reason });
                 }
-            }
+                Some(why) => self.send(&Report::Nack { seq, reason: why }),
+            },
+            Command::MarkReferenced => match self.state {
+                UnitState::EStopped => self.send(&Report::Nack {
+                    seq,
+                    reason: nack::ESTOPPED,
+                }),
+                UnitState::Faulted => self.send(&Report::Nack {
+                    seq,
+                    reason: nack::FAULTED,
+                }),
+                _ => self.referenced = true,
+            },
         }
+    }
+
+    /// Ends a Home move with `outcome` (a fit of its samples when the move
+    /// reached its target), and says so.
+    fn end_homing(&mut self, outcome: u8) {
+        let Some(h) = self.homing.take() else { return };
+        if self.state == UnitState::Homing {
+            self.state = UnitState::Enabled;
+        }
+        let (outcome, peak_counts, amplitude) = if outcome == home::FOUND {
+            match dissector_core::calibration::fit_peak(&h.samples, 0.25 * self.cfg.hall_amplitude) {
+                Ok(p) => (
+                    home::FOUND,
+                    p.position.round().clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32,
+                    p.amplitude.round().clamp(0.0, 65535.0) as u16,
+                ),
+                Err(dissector_core::calibration::PeakError::Flat { .. }) => (home::FLAT, 0, 0),
+                Err(dissector_core::calibration::PeakError::AtEdge) => (home::AT_EDGE, 0, 0),
+                Err(_) => (home::NOT_A_PEAK, 0, 0),
+            }
+        } else {
+            (outcome, 0, 0)
+        };
+        self.send(&Report::HomeResult {
+            axis: h.axis as u8,
+            outcome,
+            peak_counts,
+            amplitude,
+            samples: h.samples.len().min(usize::from(u16::MAX)) as u16,
+        });
     }
 
     /// Moves time on by `dt_us`: physics, watchdog, telemetry.
@@ -421,8 +791,11 @@ impl SimUnit {
                 self.next_physics_us += self.cfg.physics_period_us;
             } else {
                 self.now_us = self.next_telemetry_us;
-                let t = self.telemetry();
-                self.send(&Report::Telemetry(Box::new(t)));
+                // telemetry belongs to a session: none before the first Hello
+                if self.session.is_some() {
+                    let t = self.telemetry();
+                    self.send(&Report::Telemetry(Box::new(t)));
+                }
                 self.next_telemetry_us += self.cfg.telemetry_period_us;
             }
         }
@@ -432,7 +805,8 @@ impl SimUnit {
     fn physics_step(&mut self) {
         let dt = self.cfg.physics_period_us as f64 * 1e-6;
         // Watchdog: drives off when the console went silent.
-        if self.drives_on() && self.now_us.saturating_sub(self.last_valid_us) > self.cfg.watchdog_us {
+        let last_valid = self.session.map_or(0, |s| s.last_valid_us);
+        if self.drives_on() && self.now_us.saturating_sub(last_valid) > self.cfg.watchdog_us {
             self.latch(fault::WATCHDOG, reason::WATCHDOG_EXPIRED);
         }
         let on = self.drives_on();
@@ -463,7 +837,7 @@ impl SimUnit {
             } else if m.out - m.pos > half {
                 m.out = m.pos + half;
             }
-            if m.slipping {
+            if m.slipping || m.silent_slip {
                 // the magnetic encoder (output counts) loses 30 % of the motion
                 m.slip -= 0.3 * (m.pos - prev) / self.cfg.gear_ratio[i];
             }
@@ -479,7 +853,7 @@ impl SimUnit {
         for i in 0..6 {
             let m = &self.motors[i];
             let (loss, weak, stalled) = (m.encoder_loss, m.weak_magnet, m.stalled_for_us > 50_000);
-            let mismatch = m.slip.abs() > 200.0;
+            let mismatch = m.slipping && m.slip.abs() > 200.0;
             if stalled {
                 self.latch(fault::MOTOR_STALL, reason::STALL + i as u16);
             } else if loss && self.drives_on() {
@@ -490,21 +864,37 @@ impl SimUnit {
                 self.latch(fault::WEAK_MAGNET, reason::WEAK_MAGNET + i as u16);
             }
         }
-        // Homing: track the hall signal; at the end of the sweep a flat
-        // signal is a missing sensor.
-        if let Some(mut h) = self.homing {
-            let raw = self.hall_raw(h.axis);
-            h.hall_min = h.hall_min.min(raw);
-            h.hall_max = h.hall_max.max(raw);
-            self.homing = Some(h);
-            let m = &self.motors[LEAD_MOTORS[h.axis]];
-            if (m.target - m.pos).abs() < 2.0 && m.vel.abs() < 5.0 {
-                self.homing = None;
-                if f64::from(h.hall_max - h.hall_min) < 0.25 * self.cfg.hall_amplitude {
-                    self.latch(fault::HALL_MISSING, reason::HALL_MISSING + h.axis as u16);
-                } else {
-                    self.state = UnitState::Enabled;
+        // A hall input at a rail with drives on: the sensor is unplugged.
+        for a in 0..2 {
+            let raw = self.hall_raw(a);
+            if self.drives_on() && (raw == 0 || raw == 4095) {
+                self.hall_rail_us[a] += self.cfg.physics_period_us;
+                if self.hall_rail_us[a] >= HALL_RAIL_US {
+                    self.latch(fault::HALL_MISSING, reason::HALL_MISSING + a as u16);
                 }
+            } else {
+                self.hall_rail_us[a] = 0;
+            }
+        }
+        // Homing: record the hall against the lead's magnetic count; the
+        // move ends when the lead stands at its target.
+        if let Some(axis) = self.homing.as_ref().map(|h| h.axis) {
+            let lead = LEAD_MOTORS[axis];
+            let raw = f64::from(self.hall_raw(axis));
+            let mag = self.physical_moved(lead) + self.motors[lead].slip;
+            if let Some(h) = &mut self.homing {
+                if h.samples.len() >= HOME_SAMPLES_MAX {
+                    let mut k = 0;
+                    h.samples.retain(|_| {
+                        k += 1;
+                        k % 2 == 0
+                    });
+                }
+                h.samples.push((mag, raw));
+            }
+            let m = &self.motors[lead];
+            if (m.target - m.pos).abs() < 2.0 && m.vel.abs() < 5.0 {
+                self.end_homing(home::FOUND);
             }
         }
     }
@@ -518,15 +908,14 @@ impl SimUnit {
 
     fn hall_raw(&mut self, axis: usize) -> u16 {
         let noise = self.gauss() * self.cfg.hall_noise;
+        if self.hall_missing[axis] {
+            return 0; // an unplugged input, pulled low
+        }
         let base = 2048.0;
-        let v = if self.hall_missing[axis] {
-            base + noise
-        } else {
-            let out = self.motors[LEAD_MOTORS[axis]].out;
-            let x = (out - self.truth.hall_origin_counts[axis]) / self.cfg.hall_width_counts;
-            base + self.cfg.hall_amplitude * (-x * x).exp() + noise
-        };
-        v.round().clamp(0.0, 4095.0) as u16
+        let out = self.motors[LEAD_MOTORS[axis]].out;
+        let x = (out - self.truth.hall_origin_counts[axis]) / self.cfg.hall_width_counts;
+        let v = base + self.cfg.hall_amplitude * (-x * x).exp() + noise;
+        v.round().clamp(1.0, 4094.0) as u16
     }
 
     fn telemetry(&mut self) -> Telemetry {
@@ -534,6 +923,7 @@ impl SimUnit {
         let on = self.drives_on();
         for (i, slot) in motors.iter_mut().enumerate() {
             let noise = self.gauss() * self.cfg.magnetic_noise_counts;
+            let moved = self.physical_moved(i);
             let m = &mut self.motors[i];
             let (magnitude, diag_bits) = if m.encoder_loss {
                 (0, diag::COF)
@@ -543,11 +933,10 @@ impl SimUnit {
                 (4000, diag::OCF)
             };
             if !m.encoder_loss {
-                let out = m.out / self.cfg.gear_ratio[i] + m.slip;
-                let sign = if m.reversed { -1.0 } else { 1.0 };
-                m.mag_counts = (sign * out + noise).round() as i32;
+                m.mag_counts = (moved + m.slip + noise).round() as i32;
             }
-            let angle = (f64::from(m.mag_counts) + self.truth.magnet_phase_counts[i]).rem_euclid(MAGNETIC_CPT) as u16 & 0x3fff;
+            let absolute = self.abs0[i] + f64::from(m.mag_counts) + self.truth.magnet_zero_angle[i];
+            let angle = absolute.rem_euclid(MAGNETIC_CPT) as u16 & 0x3fff;
             *slot = MotorTelemetry {
                 motor_counts: (m.pos * self.cfg.motor_cpt / MAGNETIC_CPT).round() as i32,
                 magnetic_counts: m.mag_counts,
@@ -572,7 +961,8 @@ impl SimUnit {
             state: self.state,
             fault_bits: self.fault_bits,
             reason: self.reason,
-            last_seq: self.last_seq.unwrap_or(0),
+            last_seq: self.session.and_then(|s| s.last_seq).unwrap_or(0),
+            flags: if self.referenced { flags::REFERENCED } else { 0 },
             motors,
             hall,
         }
@@ -589,20 +979,41 @@ mod tests {
     use super::*;
     use crate::protocol::{decode_report, encode_command};
 
+    /// The console's side, by hand: a handshake, then commands in its session.
     struct Console {
         seq: u16,
+        session: u32,
         rx: StreamDecoder,
     }
     impl Console {
         fn new() -> Self {
             Self {
                 seq: 0,
+                session: 0,
                 rx: StreamDecoder::new(),
             }
         }
+        /// Hello with `nonce`; the session the reply opened.
+        fn connect(unit: &mut SimUnit, nonce: u64) -> Self {
+            let mut c = Self::new();
+            unit.receive(&encode_command(0, 0, &Command::Hello { nonce }));
+            let r = c.frames(unit);
+            let f = r
+                .iter()
+                .find(|f| matches!(f.message, Report::HelloReply { .. }))
+                .expect("a HelloReply");
+            c.session = f.session;
+            c
+        }
         fn send(&mut self, unit: &mut SimUnit, c: Command) {
             self.seq = self.seq.wrapping_add(1);
-            unit.receive(&encode_command(self.seq, &c));
+            unit.receive(&encode_command(self.seq, self.session, &c));
+        }
+        fn frames(&mut self, unit: &mut SimUnit) -> Vec<Frame<Report>> {
+            let bytes = unit.take_output();
+            let mut out = Vec::new();
+            self.rx.push(&bytes, |f| out.push(decode_report(f.unwrap()).unwrap()));
+            out
         }
         fn reports(&mut self, unit: &mut SimUnit) -> Vec<Report> {
             let bytes = unit.take_output();
@@ -628,11 +1039,17 @@ mod tests {
 
     #[test]
     fn hello_enable_move() {
-        let mut u = SimUnit::new(SimConfig::default(), 1);
-        let mut c = Console::new();
-        c.send(&mut u, Command::Hello);
-        let r = c.reports(&mut u);
-        assert!(matches!(&r[0], Report::HelloReply { serial, .. } if serial == "SIM-0001"));
+        let mut u = SimUnit::calibrated(SimConfig::default(), 1);
+        u.receive(&encode_command(0, 0, &Command::Hello { nonce: 77 }));
+        let r = Console::new().frames(&mut u);
+        assert!(
+            matches!(&r[0].message, Report::HelloReply { serial, nonce: 77, simulated: true, boot_id, .. } if serial == "SIM-0001" && *boot_id == u.boot_id())
+        );
+        assert_ne!(r[0].session, 0, "the reply opens a session");
+        let mut c = Console {
+            session: r[0].session,
+            ..Console::new()
+        };
         c.send(&mut u, Command::Enable);
         for _ in 0..200 {
             c.send(&mut u, targets([16384, -8192, 1000, 0, 0, 50_000]));
@@ -647,9 +1064,11 @@ mod tests {
     }
 
     #[test]
-    fn telemetry_comes_at_500_hz() {
+    fn telemetry_comes_at_500_hz_once_a_session_is_open() {
         let mut u = SimUnit::new(SimConfig::default(), 2);
-        let mut c = Console::new();
+        u.advance(1_000_000);
+        assert!(u.take_output().is_empty(), "no telemetry before a Hello");
+        let mut c = Console::connect(&mut u, 1);
         u.advance(1_000_000);
         let n = c.reports(&mut u).iter().filter(|r| matches!(r, Report::Telemetry(_))).count();
         assert!((500..=502).contains(&n), "{n}");
@@ -658,7 +1077,7 @@ mod tests {
     #[test]
     fn watchdog_turns_drives_off_within_100_ms_of_silence() {
         let mut u = SimUnit::new(SimConfig::default(), 3);
-        let mut c = Console::new();
+        let mut c = Console::connect(&mut u, 3);
         c.send(&mut u, Command::Enable);
         c.send(&mut u, targets([100_000; 6]));
         u.advance(100_000);
@@ -683,7 +1102,7 @@ mod tests {
     #[test]
     fn estop_latches_until_reset() {
         let mut u = SimUnit::new(SimConfig::default(), 4);
-        let mut c = Console::new();
+        let mut c = Console::connect(&mut u, 4);
         c.send(&mut u, Command::Enable);
         c.send(&mut u, Command::EStop);
         assert_eq!(u.state(), UnitState::EStopped);
@@ -696,13 +1115,79 @@ mod tests {
     #[test]
     fn duplicate_and_stale_commands_are_ignored() {
         let mut u = SimUnit::new(SimConfig::default(), 5);
-        u.receive(&encode_command(10, &Command::Enable));
-        u.receive(&encode_command(10, &Command::Disable)); // duplicate seq
+        let s = Console::connect(&mut u, 5).session;
+        u.receive(&encode_command(10, s, &Command::Enable));
+        u.receive(&encode_command(10, s, &Command::Disable)); // duplicate seq
         assert_eq!(u.state(), UnitState::Enabled);
-        u.receive(&encode_command(9, &Command::Disable)); // stale
+        u.receive(&encode_command(9, s, &Command::Disable)); // stale
         assert_eq!(u.state(), UnitState::Enabled);
-        u.receive(&encode_command(11, &Command::Disable));
+        u.receive(&encode_command(11, s, &Command::Disable));
         assert_eq!(u.state(), UnitState::Idle);
+        assert_eq!(u.foreign_frames, 2);
+    }
+
+    #[test]
+    fn a_late_hello_or_an_old_sessions_command_is_refused() {
+        let mut u = SimUnit::new(SimConfig::default(), 6);
+        let mut first = Console::connect(&mut u, 100);
+        for _ in 0..20_000 {
+            first.send(&mut u, Command::Heartbeat);
+        }
+        first.send(&mut u, Command::Enable);
+        assert_eq!(u.state(), UnitState::Enabled);
+        // the same Hello again: answered with the same session, nothing reset
+        u.receive(&encode_command(0, 0, &Command::Hello { nonce: 100 }));
+        let again = first.frames(&mut u);
+        assert!(
+            again
+                .iter()
+                .any(|f| f.session == first.session && matches!(f.message, Report::HelloReply { .. }))
+        );
+        assert_eq!(u.state(), UnitState::Enabled, "a duplicated Hello changes nothing");
+        // a new console: a new session, drives off, the old one's commands refused
+        let mut second = Console::connect(&mut u, 200);
+        assert_ne!(second.session, first.session);
+        assert_eq!(u.state(), UnitState::Idle, "nobody inherits motion");
+        first.send(&mut u, Command::Enable);
+        assert_eq!(u.state(), UnitState::Idle, "the old session's Enable is refused");
+        // a Hello replayed from before (nonce 100): refused, the session stays
+        u.receive(&encode_command(0, 0, &Command::Hello { nonce: 100 }));
+        assert!(
+            second
+                .frames(&mut u)
+                .iter()
+                .all(|f| !matches!(f.message, Report::HelloReply { .. }))
+        );
+        assert_eq!(u.replayed_hellos, 1);
+        // and a command of the current session at seq 1 (its window is its own)
+        second.send(&mut u, Command::Enable);
+        assert_eq!(u.state(), UnitState::Enabled);
+        // a command with no session at all
+        u.receive(&encode_command(50, 0, &Command::Disable));
+        assert_eq!(u.state(), UnitState::Enabled);
+    }
+
+    #[test]
+    fn while_a_session_is_live_no_other_peer_may_open_one() {
+        let mut u = SimUnit::new(SimConfig::default(), 7);
+        let hello = |n: u64| encode_command(0, 0, &Command::Hello { nonce: n });
+        u.receive_datagram(1, &hello(1));
+        let session = u.session.unwrap().id;
+        u.take_output();
+        u.receive_datagram(1, &encode_command(1, session, &Command::Enable));
+        // another sender's Hello is ignored, its garbage too
+        u.receive_datagram(2, &hello(2));
+        u.receive_datagram(2, &[1, 2, 3, 0]);
+        assert_eq!(u.session_peer(), Some(1));
+        assert_eq!((u.refused_hellos, u.state()), (1, UnitState::Enabled));
+        // an unterminated datagram does not swallow the next one
+        u.receive_datagram(1, &hello(1)[..4]);
+        u.receive_datagram(1, &encode_command(2, session, &Command::Disable));
+        assert_eq!(u.state(), UnitState::Idle);
+        // once the session has lapsed (1 s without a command), anyone may
+        u.advance(SESSION_HOLD_US + 1000);
+        u.receive_datagram(2, &hello(3));
+        assert_eq!(u.session_peer(), Some(2));
     }
 
     #[test]
@@ -715,7 +1200,7 @@ mod tests {
         }
         u.receive(&[0]);
         assert!(u.rejected_frames > 0);
-        u.receive(&encode_command(1, &Command::Hello));
+        u.receive(&encode_command(1, 0, &Command::Hello { nonce: 9 }));
         assert!(matches!(Console::new().reports(&mut u)[0], Report::HelloReply { .. }));
     }
 
@@ -723,9 +1208,10 @@ mod tests {
     fn same_seed_same_run() {
         let run = |seed| {
             let mut u = SimUnit::new(SimConfig::default(), seed);
-            u.receive(&encode_command(1, &Command::Enable));
-            for k in 0..100u16 {
-                u.receive(&encode_command(k + 2, &targets([i32::from(k) * 300; 6])));
+            let mut c = Console::connect(&mut u, 1);
+            c.send(&mut u, Command::Enable);
+            for k in 0..100 {
+                c.send(&mut u, targets([k * 300; 6]));
                 u.advance(1000);
             }
             u.take_output()
@@ -737,7 +1223,7 @@ mod tests {
     /// Enabled unit, fed with targets `pos` for `ms`, fault injected first.
     fn run_with(f: Option<UnitFault>, pos: [i32; 6], ms: u32) -> (SimUnit, Telemetry) {
         let mut u = SimUnit::new(SimConfig::default(), 11);
-        let mut c = Console::new();
+        let mut c = Console::connect(&mut u, 11);
         c.send(&mut u, Command::Enable);
         if let Some(f) = f {
             u.inject(f);
@@ -779,13 +1265,13 @@ mod tests {
         assert_ne!(t.motors[2].diag & diag::COF, 0);
     }
 
-    fn sweep(fault: Option<UnitFault>) -> (SimUnit, Vec<(i32, u16)>) {
+    fn sweep(fault: Option<UnitFault>) -> (SimUnit, Vec<(i32, u16)>, Option<Report>) {
         let mut u = SimUnit::new(SimConfig::default(), 12);
         let origin = u.truth().hall_origin_counts[0];
         if let Some(f) = fault {
             u.inject(f);
         }
-        let mut c = Console::new();
+        let mut c = Console::connect(&mut u, 12);
         c.send(&mut u, Command::Enable);
         let span = 3.0 * u.config().hall_width_counts;
         let start = (origin - span) as i32;
@@ -806,24 +1292,27 @@ mod tests {
             },
         );
         let mut samples = Vec::new();
+        let mut result = None;
         for _ in 0..2000 {
             c.send(&mut u, Command::Heartbeat);
             u.advance(1000);
             for r in c.reports(&mut u) {
-                if let Report::Telemetry(t) = r {
-                    samples.push((t.motors[2].magnetic_counts, t.hall[0]));
+                match r {
+                    Report::Telemetry(t) => samples.push((t.motors[2].magnetic_counts, t.hall[0])),
+                    r @ Report::HomeResult { .. } => result = Some(r),
+                    _ => {}
                 }
             }
             if u.state() != UnitState::Homing {
                 break;
             }
         }
-        (u, samples)
+        (u, samples, result)
     }
 
     #[test]
-    fn homing_sweep_sees_the_hall_bump_at_the_hidden_origin() {
-        let (u, samples) = sweep(None);
+    fn homing_sweep_sees_the_hall_bump_at_the_hidden_origin_and_reports_it() {
+        let (u, samples, result) = sweep(None);
         assert_eq!(u.state(), UnitState::Enabled);
         let peak = samples.iter().max_by_key(|s| s.1).unwrap();
         let origin = u.truth().hall_origin_counts[0];
@@ -835,16 +1324,74 @@ mod tests {
             "{peak:?} vs {origin}"
         );
         assert!(peak.1 > 2048 + 800);
+        // the unit's own fit, in magnetic (output) counts
+        let Some(Report::HomeResult {
+            axis: 0,
+            outcome: home::FOUND,
+            peak_counts,
+            amplitude,
+            ..
+        }) = result
+        else {
+            panic!("{result:?}")
+        };
+        assert!(
+            (f64::from(peak_counts) * g - origin).abs() < 0.002 * u.config().hall_width_counts,
+            "{peak_counts} vs {origin}"
+        );
+        // over the sweep's median, which the bump's flanks lift a little above the background
+        assert!((800..=920).contains(&amplitude), "{amplitude}");
     }
 
     #[test]
     fn a_missing_hall_sensor_fails_the_sweep() {
-        let (u, _) = sweep(Some(UnitFault::HallMissing(0)));
+        let (u, _, _) = sweep(Some(UnitFault::HallMissing(0)));
         assert_eq!(u.state(), UnitState::Faulted);
         let mut u = u;
         u.advance(2000);
         let t = Console::new().last_telemetry(&mut u);
         assert_eq!(t.reason, reason::HALL_MISSING);
         assert_ne!(t.fault_bits & fault::HALL_MISSING, 0);
+    }
+
+    #[test]
+    fn a_power_cycle_wakes_the_same_unit_elsewhere_with_a_new_boot_and_no_reference() {
+        let mut u = SimUnit::powered_on(SimConfig::default(), 21, PowerOn::Random);
+        let identity = u.truth().magnet_zero_angle;
+        let boot = u.boot_id();
+        let j0 = u.true_joints();
+        assert!((j0.to_vector() - u.truth().power_on_joints.to_vector()).amax() < 1e-9);
+        let mut c = Console::connect(&mut u, 1);
+        c.send(&mut u, Command::MarkReferenced);
+        assert!(u.referenced());
+        u.power_cycle(PowerOn::Random, 22);
+        assert_eq!(u.truth().magnet_zero_angle, identity, "the same magnets");
+        assert_ne!(u.boot_id(), boot);
+        assert!(!u.referenced());
+        assert_eq!(u.session_peer(), None, "no session survives");
+        let j1 = u.true_joints();
+        assert!((j1.to_vector() - j0.to_vector()).amax() > 0.1, "woken elsewhere");
+        // the raw magnet angle tells each output's place within its turn
+        let mut c = Console::connect(&mut u, 2);
+        u.advance(4000);
+        let t = c.last_telemetry(&mut u);
+        let robot = Robot::default();
+        let out = robot.gear_outputs(&robot.in_force(&j1));
+        for m in 0..6 {
+            let want = (out[m] / std::f64::consts::TAU * MAGNETIC_CPT + identity[m]).rem_euclid(MAGNETIC_CPT);
+            let got = f64::from(t.motors[m].magnetic_angle);
+            let d = (got - want + MAGNETIC_CPT / 2.0).rem_euclid(MAGNETIC_CPT) - MAGNETIC_CPT / 2.0;
+            assert!(d.abs() < 4.0, "motor {m}: {got} vs {want}");
+            assert!(t.motors[m].magnetic_counts.abs() < 4, "counts restart at zero");
+        }
+        assert_eq!(t.flags & flags::REFERENCED, 0);
+    }
+
+    #[test]
+    fn a_reversed_gear_turns_the_output_against_its_motor() {
+        let (_, t) = run_with(Some(UnitFault::ReversedEncoder(1)), [16384 * 16, 0, 0, 0, 0, 0], 200);
+        assert!(t.motors[0].magnetic_counts > 16000, "spline: with its motor");
+        let (_, t) = run_with(Some(UnitFault::ReversedEncoder(0)), [16384 * 16, 0, 0, 0, 0, 0], 200);
+        assert!(t.motors[0].magnetic_counts < -16000, "reversed: against it");
     }
 }

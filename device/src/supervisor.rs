@@ -4,11 +4,13 @@
 //! Every tick it takes what the unit reported, then turns the wanted joints
 //! into motor targets only through: the joint ranges and the nested rule,
 //! a velocity and an acceleration limit per joint, a tracking-error check
-//! against the joints measured from the encoders, the link watchdog, the
-//! unit's own faults and a latched e-stop. Anything wrong turns into a
+//! against the joints measured from the encoders, the sensors cross-checked
+//! ([`crate::crosscheck`], once armed), the link watchdog, the unit's own
+//! faults and a latched e-stop. Anything wrong turns into a
 //! [`Fault`] that says, in words, what happened; the drives are disabled and
 //! stay so until [`Device::reset`] and [`Device::enable`].
 
+use crate::crosscheck::{SensorCheck, SensorFault, SensorFigures, SensorWatch};
 use crate::link::{Link, LinkError, LinkEvent, LinkState, Transport, UnitInfo};
 use crate::protocol::{Command, MotorTarget, Telemetry, UnitState, fault};
 use dissector_core::kinematics::joint;
@@ -64,6 +66,8 @@ pub enum Fault {
     EStop,
     /// A joint is not where it was commanded.
     Tracking { joint: usize, error: f64 },
+    /// The console's cross-check of the unit's sensors failed.
+    Sensors(SensorFault),
 }
 
 fn unit_reason(reason: u16) -> String {
@@ -108,8 +112,22 @@ impl fmt::Display for Fault {
             Fault::Tracking { joint, error } => {
                 write!(f, "Joint {} is {error:.3} off its command: drives stopped.", joint::NAMES[*joint])
             }
+            Fault::Sensors(s) => s.fmt(f),
         }
     }
+}
+
+/// How a Home move ended, as the unit reported it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct HomeResult {
+    /// 0 proximal, 1 distal translation.
+    pub axis: u8,
+    /// `protocol::home` outcome.
+    pub outcome: u8,
+    /// The lead's magnetic (output) count at the hall peak, when found.
+    pub peak_counts: i32,
+    pub amplitude: u16,
+    pub samples: u16,
 }
 
 /// What the console shows of the device, as one value.
@@ -128,6 +146,8 @@ pub struct DeviceSnapshot {
     /// A joint target was clamped to its range on the last tick.
     pub limited: [bool; 6],
     pub telemetry: Option<Telemetry>,
+    /// The sensor cross-check's figures, when armed.
+    pub sensors: Option<SensorFigures>,
 }
 
 /// The device: link plus supervisor.
@@ -147,10 +167,21 @@ pub struct Device<T = Box<dyn Transport>> {
     last_send_us: u64,
     tracking_since: [Option<u64>; 6],
     pending: Vec<Command>,
+    /// Sequence numbers of the last Enable and Disable sent: once the unit
+    /// has taken a later command and still reports the other state, the
+    /// frame was lost (or refused) and is sent again.
+    enable_seq: Option<u16>,
+    disable_seq: Option<u16>,
+    /// Home moves ended and not yet taken ([`Device::take_home_result`]).
+    home_results: Vec<HomeResult>,
     /// Sequence number of a reset the unit has not yet acknowledged (its
     /// telemetry's `last_seq` has not reached it): older fault reports are
     /// from before the reset.
     reset_seq: Option<u16>,
+    sensors: SensorWatch,
+    /// The unit's power-up that the sensor check's anchor and the unit's
+    /// faults belong to.
+    sensors_boot: Option<u32>,
 }
 
 impl<T: Transport> Device<T> {
@@ -172,7 +203,12 @@ impl<T: Transport> Device<T> {
             last_send_us: 0,
             tracking_since: [None; 6],
             pending: Vec::new(),
+            home_results: Vec::new(),
+            enable_seq: None,
+            disable_seq: None,
             reset_seq: None,
+            sensors: SensorWatch::default(),
+            sensors_boot: None,
         }
     }
 
@@ -218,12 +254,30 @@ impl<T: Transport> Device<T> {
         let _ = self.link.send(&Command::EStop);
     }
 
-    /// Clears the e-stop and faults (console and unit); drives stay off.
+    /// Clears the e-stop and faults (console and unit); drives stay off
+    /// (the unit's ResetEStop leaves them off in every state, so the
+    /// console must not go on believing them on).
     pub fn reset(&mut self) {
         self.estop = false;
+        self.want_enabled = false;
+        self.commanded = None;
         self.faults.clear();
         self.tracking_since = [None; 6];
         self.pending.push(Command::ResetEStop);
+    }
+
+    /// Arms (or disarms) the console's cross-check of the unit's sensors
+    /// ([`crate::crosscheck`]); armed, it anchors the encoders' difference
+    /// at the next frame, and again after every power-up of the unit.
+    pub fn set_sensor_check(&mut self, check: Option<SensorCheck>) {
+        self.sensors.arm(check);
+        self.sensors_boot = self.link.unit().map(|u| u.boot_id);
+    }
+
+    /// The sensor check in force.
+    #[must_use]
+    pub fn sensor_check(&self) -> Option<&SensorCheck> {
+        self.sensors.armed()
     }
 
     fn fault(&mut self, f: Fault) {
@@ -243,6 +297,12 @@ impl<T: Transport> Device<T> {
     pub fn set_robot(&mut self, robot: Robot) {
         if self.want_enabled {
             self.disable();
+        }
+        let gearing = |r: &Robot| r.drives().map(|d| (d.sign, d.gear_ratio));
+        if gearing(&robot) != gearing(&self.robot) {
+            // the encoders' difference is another one through another gear
+            let check = self.sensors.armed().copied();
+            self.sensors.arm(check);
         }
         self.robot = robot;
         self.measured = self.telemetry.as_ref().map(|t| {
@@ -302,8 +362,20 @@ impl<T: Transport> Device<T> {
 
     fn on_event(&mut self, now_us: u64, e: LinkEvent) {
         match e {
-            LinkEvent::Connected(_) => {
+            LinkEvent::Connected(info) => {
                 self.faults.retain(|f| *f != Fault::LinkLost);
+                if self.sensors_boot != Some(info.boot_id) {
+                    // another power-up: its counts restarted at zero (the
+                    // sensor check anchors again), and what the unit or the
+                    // checks found in the last one is gone with it (the
+                    // operator's e-stop and link errors stay)
+                    let check = self.sensors.armed().copied();
+                    self.sensors.arm(check);
+                    self.sensors_boot = Some(info.boot_id);
+                    self.faults
+                        .retain(|f| !matches!(f, Fault::Unit { .. } | Fault::Tracking { .. } | Fault::Sensors(_)));
+                    self.tracking_since = [None; 6];
+                }
             }
             LinkEvent::Lost => self.fault(Fault::LinkLost),
             LinkEvent::Telemetry(t) => {
@@ -315,6 +387,17 @@ impl<T: Transport> Device<T> {
                 {
                     self.reset_seq = None;
                 }
+                // the unit has taken what was sent at `seq` or later
+                let taken = |seq: Option<u16>| seq.is_some_and(|s| t.last_seq.wrapping_sub(s) < 32768);
+                if self.want_enabled && t.state == UnitState::Idle && taken(self.enable_seq) && !self.pending.contains(&Command::Enable) {
+                    self.enable_seq = None;
+                    self.pending.push(Command::Enable);
+                }
+                let on = matches!(t.state, UnitState::Enabled | UnitState::Homing);
+                if !self.want_enabled && on && taken(self.disable_seq) && !self.pending.contains(&Command::Disable) {
+                    self.disable_seq = None;
+                    self.pending.push(Command::Disable);
+                }
                 let stale = self.reset_seq.is_some() || self.pending.contains(&Command::ResetEStop);
                 if t.fault_bits != 0 && !stale && !(t.fault_bits == fault::ESTOP && self.estop) {
                     self.fault(Fault::Unit {
@@ -323,8 +406,26 @@ impl<T: Transport> Device<T> {
                     });
                 }
                 self.check_tracking(now_us, &measured);
+                if !self.faults.iter().any(|f| matches!(f, Fault::Sensors(_)))
+                    && let Some(s) = self.sensors.observe(now_us, &t, &self.robot, &measured)
+                {
+                    self.fault(Fault::Sensors(s));
+                }
                 self.telemetry = Some(*t);
             }
+            LinkEvent::HomeResult {
+                axis,
+                outcome,
+                peak_counts,
+                amplitude,
+                samples,
+            } => self.home_results.push(HomeResult {
+                axis,
+                outcome,
+                peak_counts,
+                amplitude,
+                samples,
+            }),
             LinkEvent::Nack { .. } | LinkEvent::BadFrame => {}
         }
     }
@@ -355,8 +456,11 @@ impl<T: Transport> Device<T> {
         let pending = std::mem::take(&mut self.pending);
         for c in &pending {
             let seq = self.link.send(c)?;
-            if *c == Command::ResetEStop {
-                self.reset_seq = Some(seq);
+            match c {
+                Command::ResetEStop => self.reset_seq = Some(seq),
+                Command::Enable => self.enable_seq = Some(seq),
+                Command::Disable => self.disable_seq = Some(seq),
+                _ => {}
             }
             self.last_send_us = now_us;
         }
@@ -455,6 +559,26 @@ impl<T: Transport> Device<T> {
         }))
     }
 
+    /// The oldest Home result not yet taken.
+    pub fn take_home_result(&mut self) -> Option<HomeResult> {
+        (!self.home_results.is_empty()).then(|| self.home_results.remove(0))
+    }
+
+    /// Sends a Home move of lead `axis` to `target` (raw mode, for homing;
+    /// refused unless the drives are on and nothing is faulted).
+    pub fn home(&mut self, axis: u8, target: MotorTarget) -> bool {
+        if !self.want_enabled || !self.faults.is_empty() || self.estop || axis > 1 {
+            return false;
+        }
+        self.pending.push(Command::Home { axis, target });
+        true
+    }
+
+    /// Tells the unit it is homed: its counts are referenced from now on.
+    pub fn mark_referenced(&mut self) {
+        self.pending.push(Command::MarkReferenced);
+    }
+
     /// Drives wanted on (cheap; [`Device::snapshot`] copies everything).
     #[must_use]
     pub fn is_enabled(&self) -> bool {
@@ -465,6 +589,12 @@ impl<T: Transport> Device<T> {
     #[must_use]
     pub fn is_estopped(&self) -> bool {
         self.estop
+    }
+
+    /// The joints measured from the magnetic encoders, last frame.
+    #[must_use]
+    pub fn measured(&self) -> Option<Joints> {
+        self.measured
     }
 
     /// The joints last commanded, or else the measured ones.
@@ -486,6 +616,7 @@ impl<T: Transport> Device<T> {
             measured: self.measured,
             limited: self.limited,
             telemetry: self.telemetry.clone(),
+            sensors: self.sensors.figures(),
         }
     }
 }

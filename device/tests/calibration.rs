@@ -1,10 +1,12 @@
 //! The calibration wizard against the simulated unit with hidden, seeded
 //! offsets, on a simulated clock: it recovers the translation origins (hall
-//! peaks) and the rotation zeros the simulated operator aligns, and each
-//! injected fault fails the step that must catch it, with its reason.
+//! peaks), the rotation zeros the simulated operator aligns, and the gear
+//! trains' directions it measures; its verification refuses a misjudged
+//! mark; each injected fault fails the step that must catch it, with its
+//! reason.
 
 use dissector_core::Robot;
-use dissector_core::calibration::CalibrationFile;
+use dissector_core::calibration::{CalibrationFile, MAGNET_CPT, angle_between};
 use dissector_device::calibration::{Action, Status, StepId, Wizard, WizardConfig, simulated_operator};
 use dissector_device::link::{Link, LinkTiming, SimTransport};
 use dissector_device::sim::{SimUnit, UnitFault};
@@ -70,11 +72,10 @@ impl Run {
 
 /// (translation origin error mm per axis, rotation zero error deg per
 /// segment, pull zero error mm per segment) of a calibration against the
-/// simulator's truth.
+/// simulator's truth: each magnet's raw angle at the joint's zero.
 fn errors(c: &CalibrationFile, unit: &SimUnit) -> ([f64; 2], [f64; 2], [f64; 2]) {
     let r = Robot::default();
-    let g = |m: usize| r.drives()[m].gear_ratio;
-    let out_err = |m: usize| (c.motors[m].zero_offset_counts - unit.truth().zero_counts[m]) / g(m) / 16384.0;
+    let out_err = |m: usize| angle_between(c.motors[m].zero_angle_counts, unit.truth().magnet_zero_angle[m]) / MAGNET_CPT;
     (
         [
             out_err(2) * r.transmission.proximal.lead_pitch_mm,
@@ -97,6 +98,8 @@ fn the_wizard_recovers_hidden_origins_and_zeros_of_seeded_units() {
         let cal = run.wizard.calibration().unwrap().clone();
         assert_eq!(cal.unit_serial, format!("SIM-{seed:04}"));
         cal.validate("wizard").unwrap();
+        cal.verify_seal("wizard").unwrap();
+        assert!(cal.motors.iter().all(|m| m.sign == 1), "every gear turns with its motor");
         let (origin_mm, rot_deg, pull_mm) = errors(&cal, run.unit());
         eprintln!("seed {seed}: origins {origin_mm:?} mm, rotation zeros {rot_deg:?} deg, pull zeros {pull_mm:?} mm");
         for e in origin_mm {
@@ -118,12 +121,10 @@ fn the_wizard_recovers_hidden_origins_and_zeros_of_seeded_units() {
         // the hidden offsets are large: a calibration is needed at all
         let t = run.unit().truth().zero_counts;
         assert!(t.iter().any(|z| z.abs() > 10_000.0), "{t:?}");
-        // the measurements behind it
-        assert!(
-            cal.motors
-                .iter()
-                .all(|m| (m.gear_ratio_measured / Robot::default().drives()[0].gear_ratio.abs()).is_finite())
-        );
+        // the measurements behind it: each ratio the gear's, within 0.5 %
+        for (m, d) in cal.motors.iter().zip(Robot::default().drives()) {
+            assert!((m.gear_ratio_measured / d.gear_ratio - 1.0).abs() < 0.005, "{m:?}");
+        }
         assert_eq!(cal.hall.len(), 2);
         assert!(
             cal.hall
@@ -139,15 +140,11 @@ fn the_wizard_recovers_hidden_origins_and_zeros_of_seeded_units() {
 #[test]
 fn each_injected_fault_fails_its_step_with_its_reason() {
     let cases = [
+        // the unit sees an unplugged hall input as soon as its drives are on
         (
             UnitFault::HallMissing(0),
-            StepId::Hall,
-            "proximal translation hall sensor shows no field",
-        ),
-        (
-            UnitFault::ReversedEncoder(4),
             StepId::Encoders,
-            "distal thread magnetic encoder counts against its motor",
+            "no hall signal on the proximal translation axis",
         ),
         (UnitFault::Slip(1), StepId::Encoders, "gear slips"),
         (
@@ -213,4 +210,44 @@ fn an_estop_fails_the_step_and_only_the_operators_reset_releases_it() {
     assert_eq!(run.run([0.0; 2]), Status::Done, "{:?}", run.wizard.view().results);
     let (origin_mm, _, _) = errors(run.wizard.calibration().unwrap(), run.unit());
     assert!(origin_mm.iter().all(|e| e.abs() < 0.01), "{origin_mm:?}");
+}
+
+#[test]
+fn a_reversed_gear_train_is_measured_and_the_calibration_holds_with_it() {
+    for motor in [1, 5] {
+        let mut run = Run::new(11, Some(UnitFault::ReversedEncoder(motor)));
+        let status = run.run([0.01, -0.01]);
+        assert_eq!(status, Status::Done, "motor {motor}: {:?}", run.wizard.view().results);
+        let cal = run.wizard.calibration().unwrap().clone();
+        for (m, c) in cal.motors.iter().enumerate() {
+            assert_eq!(c.sign, if m == motor { -1 } else { 1 }, "motor {m}");
+        }
+        let (origin_mm, rot_deg, pull_mm) = errors(&cal, run.unit());
+        assert!(origin_mm.iter().all(|e| e.abs() < 0.01), "{origin_mm:?}");
+        assert!(rot_deg.iter().all(|e| e.abs() < 0.1), "{rot_deg:?}");
+        assert!(pull_mm.iter().all(|e| e.abs() < 0.005), "{pull_mm:?}");
+    }
+}
+
+#[test]
+fn verification_refuses_a_misjudged_mark_and_retry_aligns_again() {
+    let mut run = Run::new(12, None);
+    match run.run([30.0, 0.0]) {
+        Status::Failed { step, reason } => {
+            assert_eq!(step, StepId::Verify);
+            assert!(
+                reason.contains("motors[0].zero_angle_counts") && reason.contains("not on the handle mark"),
+                "{reason}"
+            );
+        }
+        other => panic!("a 30° misjudgement passed: {other:?}"),
+    }
+    assert!(run.wizard.calibration().is_none(), "nothing to save");
+    // the retry goes back to the alignment; a good eye this time
+    run.wizard.act(Action::Retry);
+    assert_eq!(run.wizard.view().step, StepId::Zero);
+    assert_eq!(run.run([0.2, -0.3]), Status::Done, "{:?}", run.wizard.view().results);
+    // and a 5° misjudgement of the distal mark is refused too
+    let mut run = Run::new(13, None);
+    assert!(matches!(run.run([0.0, 5.0]), Status::Failed { step: StepId::Verify, .. }));
 }

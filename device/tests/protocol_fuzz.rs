@@ -29,6 +29,7 @@ fn sample_messages(rng: &mut Rng) -> Vec<Result<Command, Report>> {
         fault_bits: fault::HALL_MISSING,
         reason: reason::HALL_MISSING + 1,
         last_seq: rng.next() as u16,
+        flags: flags::REFERENCED,
         motors: std::array::from_fn(|_| MotorTelemetry {
             motor_counts: rng.next() as i32,
             magnetic_counts: rng.next() as i32,
@@ -46,12 +47,23 @@ fn sample_messages(rng: &mut Rng) -> Vec<Result<Command, Report>> {
         Ok(Command::MotorTargets(std::array::from_fn(|_| t(rng)))),
         Ok(Command::Home { axis: 0, target: t(rng) }),
         Err(Report::Telemetry(Box::new(telemetry))),
+        Ok(Command::Hello { nonce: rng.next() }),
         Err(Report::HelloReply {
-            protocol_version: 1,
+            protocol_version: 2,
             serial: "DSX-0042".into(),
             firmware: [2, 1, 0],
+            boot_id: rng.next() as u32 | 1,
+            nonce: rng.next(),
+            simulated: rng.next() & 1 == 0,
         }),
         Err(Report::Nack { seq: 77, reason: 2 }),
+        Err(Report::HomeResult {
+            axis: 1,
+            outcome: home::FOUND,
+            peak_counts: rng.next() as i32,
+            amplitude: rng.next() as u16,
+            samples: rng.next() as u16,
+        }),
     ]
 }
 
@@ -98,9 +110,10 @@ fn a_million_mutated_and_random_frames() {
     while total < 1_000_000 {
         for m in sample_messages(&mut rng) {
             let seq = rng.next() as u16;
+            let session = rng.next() as u32;
             let wire = match &m {
-                Ok(c) => encode_command(seq, c),
-                Err(r) => encode_report(seq, r),
+                Ok(c) => encode_command(seq, session, c),
+                Err(r) => encode_report(seq, session, r),
             };
             let mut bad = wire[..wire.len() - 1].to_vec();
             mutate(&mut rng, &mut bad);
@@ -109,15 +122,15 @@ fn a_million_mutated_and_random_frames() {
             let as_cmd = decode_command(&bad);
             let as_rep = decode_report(&bad);
             for ok in [
-                as_cmd.as_ref().ok().map(|f| (f.seq, Ok(f.message.clone()))),
-                as_rep.as_ref().ok().map(|f| (f.seq, Err(f.message.clone()))),
+                as_cmd.as_ref().ok().map(|f| (f.seq, f.session, Ok(f.message.clone()))),
+                as_rep.as_ref().ok().map(|f| (f.seq, f.session, Err(f.message.clone()))),
             ]
             .into_iter()
             .flatten()
             {
                 // accepted: only if it is the very message sent (a mutation
                 // that changed nothing, such as swapping two equal bytes)
-                assert_eq!(ok, (seq, m.clone()), "corrupted frame accepted: {bad:02x?}");
+                assert_eq!(ok, (seq, session, m.clone()), "corrupted frame accepted: {bad:02x?}");
                 accepted_intact += 1;
             }
             if as_cmd.is_err() && as_rep.is_err() {

@@ -3,14 +3,18 @@
 
 use dissector_device::protocol::*;
 
-/// The documented vectors: name, sequence number, message.
-pub fn vectors() -> Vec<(&'static str, u16, Result<Command, Report>)> {
+/// The session of the documented vectors (0 in the Hello).
+const SESSION: u32 = 0x1234_5678;
+
+/// The documented vectors: name, sequence number, session, message.
+pub fn vectors() -> Vec<(&'static str, u16, u32, Result<Command, Report>)> {
     let telemetry = Telemetry {
         unit_time_us: 1_000_000,
         state: UnitState::Enabled,
         fault_bits: 0,
         reason: reason::NONE,
         last_seq: 7,
+        flags: flags::REFERENCED,
         motors: [
             MotorTelemetry {
                 motor_counts: 100,
@@ -45,16 +49,25 @@ pub fn vectors() -> Vec<(&'static str, u16, Result<Command, Report>)> {
         ],
         hall: [2048, 300],
     };
+    let s = SESSION;
     vec![
-        ("hello", 0, Ok(Command::Hello)),
-        ("heartbeat", 1, Ok(Command::Heartbeat)),
-        ("enable", 2, Ok(Command::Enable)),
-        ("disable", 3, Ok(Command::Disable)),
-        ("estop", 4, Ok(Command::EStop)),
-        ("reset_estop", 5, Ok(Command::ResetEStop)),
+        (
+            "hello",
+            0,
+            0,
+            Ok(Command::Hello {
+                nonce: 0x0123_4567_89ab_cdef,
+            }),
+        ),
+        ("heartbeat", 1, s, Ok(Command::Heartbeat)),
+        ("enable", 2, s, Ok(Command::Enable)),
+        ("disable", 3, s, Ok(Command::Disable)),
+        ("estop", 4, s, Ok(Command::EStop)),
+        ("reset_estop", 5, s, Ok(Command::ResetEStop)),
         (
             "motor_targets",
             6,
+            s,
             Ok(Command::MotorTargets([
                 MotorTarget {
                     position_counts: 0,
@@ -85,6 +98,7 @@ pub fn vectors() -> Vec<(&'static str, u16, Result<Command, Report>)> {
         (
             "home",
             7,
+            s,
             Ok(Command::Home {
                 axis: 1,
                 target: MotorTarget {
@@ -93,22 +107,40 @@ pub fn vectors() -> Vec<(&'static str, u16, Result<Command, Report>)> {
                 },
             }),
         ),
+        ("mark_referenced", 8, s, Ok(Command::MarkReferenced)),
         (
             "hello_reply",
             0,
+            s,
             Err(Report::HelloReply {
-                protocol_version: 1,
+                protocol_version: 2,
                 serial: "DSX-0001".into(),
                 firmware: [1, 0, 2],
+                boot_id: 0xcafe_0001,
+                nonce: 0x0123_4567_89ab_cdef,
+                simulated: false,
             }),
         ),
-        ("telemetry", 258, Err(Report::Telemetry(Box::new(telemetry)))),
+        ("telemetry", 258, s, Err(Report::Telemetry(Box::new(telemetry)))),
         (
             "nack",
             9,
+            s,
             Err(Report::Nack {
                 seq: 6,
-                reason: reason::ESTOP_COMMANDED,
+                reason: nack::ESTOPPED,
+            }),
+        ),
+        (
+            "home_result",
+            10,
+            s,
+            Err(Report::HomeResult {
+                axis: 0,
+                outcome: home::FOUND,
+                peak_counts: -1234,
+                amplitude: 900,
+                samples: 4800,
             }),
         ),
     ]
@@ -118,10 +150,10 @@ fn hex(b: &[u8]) -> String {
     b.iter().map(|x| format!("{x:02x}")).collect::<Vec<_>>().join(" ")
 }
 
-fn encoded(seq: u16, m: &Result<Command, Report>) -> (Vec<u8>, Vec<u8>) {
+fn encoded(seq: u16, session: u32, m: &Result<Command, Report>) -> (Vec<u8>, Vec<u8>) {
     match m {
-        Ok(c) => (command_frame(seq, c), encode_command(seq, c)),
-        Err(r) => (report_frame(seq, r), encode_report(seq, r)),
+        Ok(c) => (command_frame(seq, session, c), encode_command(seq, session, c)),
+        Err(r) => (report_frame(seq, session, r), encode_report(seq, session, r)),
     }
 }
 
@@ -171,8 +203,8 @@ fn documented_joystick_vector_matches() {
 fn documented_vectors_match_the_encoder() {
     let doc = documented();
     let mut missing = Vec::new();
-    for (name, seq, m) in vectors() {
-        let (frame, wire) = encoded(seq, &m);
+    for (name, seq, session, m) in vectors() {
+        let (frame, wire) = encoded(seq, session, &m);
         match doc.get(name) {
             None => missing.push(format!("vector {name}\nframe: {}\nwire:  {}\n", hex(&frame), hex(&wire))),
             Some((f, w)) => {
@@ -181,8 +213,22 @@ fn documented_vectors_match_the_encoder() {
                 // and they decode back
                 let w = &wire[..wire.len() - 1];
                 match &m {
-                    Ok(c) => assert_eq!(decode_command(w).unwrap().message, *c),
-                    Err(r) => assert_eq!(decode_report(w).unwrap().message, *r),
+                    Ok(c) => assert_eq!(
+                        decode_command(w).unwrap(),
+                        Frame {
+                            seq,
+                            session,
+                            message: c.clone()
+                        }
+                    ),
+                    Err(r) => assert_eq!(
+                        decode_report(w).unwrap(),
+                        Frame {
+                            seq,
+                            session,
+                            message: r.clone()
+                        }
+                    ),
                 }
             }
         }

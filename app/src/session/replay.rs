@@ -1,0 +1,253 @@
+//! Replay of a recorded session in the console: the recording's ticks and
+//! log served as snapshots at a playback position, so that the 3D view, the
+//! plots and the log show the recorded session. A replay has no device at
+//! all: nothing can reach a unit.
+
+use crate::control::contract::{
+    CalibrationState, ControlPort, HistorySample, HomingState, InputSource, Intent, LogLine, LoopStats, Mode, Playback, SegmentSel,
+    Severity, Snapshot,
+};
+use crate::control::records::ik_status_from_name;
+use crate::session::read::read_messages;
+use dissector_core::{IkStatus, Joints};
+use dissector_device::link::LinkState;
+use dissector_device::supervisor::DeviceSnapshot;
+use std::cell::RefCell;
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// One recorded tick, as replay needs it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tick {
+    pub t_us: u64,
+    pub mode: Mode,
+    pub segment: SegmentSel,
+    pub deadman: bool,
+    pub enabled: bool,
+    pub estop: bool,
+    pub commanded: Option<Joints>,
+    pub measured: Option<Joints>,
+    pub ik_status: Option<IkStatus>,
+    pub out_of_reach: bool,
+}
+
+/// A recording loaded for replay.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Recording {
+    pub ticks: Vec<Tick>,
+    pub log: Vec<LogLine>,
+    pub unit_serial: Option<String>,
+}
+
+fn joints(v: &serde_json::Value) -> Option<Joints> {
+    serde_json::from_value(v.clone()).ok()
+}
+
+impl Recording {
+    /// Reads a console recording (also one cut short).
+    ///
+    /// # Errors
+    /// Not readable, not MCAP, or no tick in it.
+    pub fn load(path: &Path) -> Result<Self, String> {
+        let mut rec = Recording::default();
+        for (topic, log_time, v) in read_messages(path)? {
+            let t_us = v["t_us"].as_u64().unwrap_or(log_time / 1000);
+            match topic.as_str() {
+                "/control/tick" => rec.ticks.push(Tick {
+                    t_us,
+                    mode: if v["mode"] == "tip" { Mode::Tip } else { Mode::Segment },
+                    segment: if v["segment"] == "proximal" {
+                        SegmentSel::Proximal
+                    } else {
+                        SegmentSel::Distal
+                    },
+                    deadman: v["deadman"].as_bool().unwrap_or(false),
+                    enabled: v["enabled"].as_bool().unwrap_or(false),
+                    estop: v["estop"].as_bool().unwrap_or(false),
+                    commanded: joints(&v["commanded"]),
+                    measured: joints(&v["measured"]),
+                    ik_status: v["ik_status"].as_str().and_then(ik_status_from_name),
+                    out_of_reach: v["out_of_reach"].as_bool().unwrap_or(false),
+                }),
+                "/log" => rec.log.push(LogLine {
+                    t_us,
+                    severity: match v["severity"].as_str() {
+                        Some("Warning") => Severity::Warning,
+                        Some("Error") => Severity::Error,
+                        _ => Severity::Info,
+                    },
+                    text: v["text"].as_str().unwrap_or_default().to_owned(),
+                }),
+                _ => {}
+            }
+        }
+        if rec.ticks.is_empty() {
+            return Err(format!("{}: no control ticks to replay", path.display()));
+        }
+        rec.ticks.sort_by_key(|t| t.t_us);
+        // the session starts where the unit first answered
+        if let Some(k) = rec.ticks.iter().position(|t| t.commanded.or(t.measured).is_some()) {
+            rec.ticks.drain(..k);
+        }
+        Ok(rec)
+    }
+
+    /// The model's tip at every tick: FK of the measured joints, the
+    /// commanded ones where nothing was measured.
+    #[must_use]
+    pub fn model_track(&self, robot: &dissector_core::Robot) -> Vec<dissector_core::validation::TimedPoint> {
+        self.ticks
+            .iter()
+            .filter_map(|t| {
+                t.measured.or(t.commanded).map(|j| dissector_core::validation::TimedPoint {
+                    t_s: t.t_us as f64 * 1e-6,
+                    p: robot.forward(&j).tip_in_base(),
+                })
+            })
+            .collect()
+    }
+
+    /// (first, last) tick time, microseconds.
+    #[must_use]
+    pub fn span_us(&self) -> (u64, u64) {
+        (self.ticks.first().map_or(0, |t| t.t_us), self.ticks.last().map_or(0, |t| t.t_us))
+    }
+
+    /// What the screen shows at `t_us`.
+    #[must_use]
+    pub fn snapshot_at(&self, t_us: u64) -> Snapshot {
+        let k = self.ticks.partition_point(|t| t.t_us <= t_us).saturating_sub(1);
+        let tick = &self.ticks[k];
+        let history: Vec<HistorySample> = self.ticks[..=k]
+            .iter()
+            .rev()
+            .take_while(|t| tick.t_us - t.t_us <= 10_000_000)
+            .step_by(100)
+            .filter_map(|t| t.commanded.or(t.measured).map(|c| (t.t_us as f64 * 1e-6, c, t.measured)))
+            .collect::<Vec<_>>()
+            .into_iter()
+            .rev()
+            .collect();
+        let log: Vec<LogLine> = self.log.iter().filter(|l| l.t_us <= t_us).cloned().collect();
+        Snapshot {
+            t_us,
+            mode: tick.mode,
+            segment: tick.segment,
+            deadman: tick.deadman,
+            clutch: false,
+            scale: 1.0,
+            source: InputSource::None,
+            tour: false,
+            device: DeviceSnapshot {
+                link: LinkState::Connected,
+                unit: None,
+                unit_state: None,
+                enabled: tick.enabled,
+                estop: tick.estop,
+                faults: Vec::new(),
+                commanded: tick.commanded,
+                measured: tick.measured,
+                limited: [false; 6],
+                telemetry: None,
+                sensors: None,
+            },
+            ik_status: tick.ik_status,
+            out_of_reach: tick.out_of_reach,
+            singular: false,
+            target_in_base: None,
+            log: Arc::new(log),
+            stats: LoopStats::default(),
+            history: Arc::new(history),
+            stick: [0.0; 2],
+            clearance: None,
+            clot_distance_mm: None,
+            replay: true,
+            calibration: CalibrationState::Waiting,
+            homing: HomingState::Unknown,
+            wizard: None,
+        }
+    }
+}
+
+struct State {
+    position_us: u64,
+    playing: bool,
+    /// Wall time of the last step while playing.
+    last: Option<Instant>,
+}
+
+/// A [`ControlPort`] over a recording: intents are refused (there is no
+/// device); the position advances with the wall clock while playing.
+pub struct ReplayControl {
+    rec: Recording,
+    state: RefCell<State>,
+}
+
+impl ReplayControl {
+    #[must_use]
+    pub fn new(rec: Recording) -> Self {
+        let start = rec.span_us().0;
+        Self {
+            rec,
+            state: RefCell::new(State {
+                position_us: start,
+                playing: false,
+                last: None,
+            }),
+        }
+    }
+}
+
+impl ControlPort for ReplayControl {
+    fn send(&self, _intent: Intent) -> bool {
+        false
+    }
+    fn latest(&self) -> Option<Arc<Snapshot>> {
+        let mut s = self.state.borrow_mut();
+        if s.playing {
+            let now = Instant::now();
+            let dt = s.last.map_or(0, |l| now.duration_since(l).as_micros() as u64);
+            s.last = Some(now);
+            let end = self.rec.span_us().1;
+            s.position_us = (s.position_us + dt).min(end);
+            if s.position_us >= end {
+                s.playing = false;
+                s.last = None;
+            }
+        }
+        Some(Arc::new(self.rec.snapshot_at(s.position_us)))
+    }
+    fn now_us(&self) -> u64 {
+        self.state.borrow().position_us
+    }
+    fn replay(&self) -> Option<&dyn Playback> {
+        Some(self)
+    }
+}
+
+impl Playback for ReplayControl {
+    fn span_us(&self) -> (u64, u64) {
+        self.rec.span_us()
+    }
+    fn position_us(&self) -> u64 {
+        self.state.borrow().position_us
+    }
+    fn seek(&self, t_us: u64) {
+        let (a, b) = self.rec.span_us();
+        let mut s = self.state.borrow_mut();
+        s.position_us = t_us.clamp(a, b);
+        s.last = None;
+    }
+    fn playing(&self) -> bool {
+        self.state.borrow().playing
+    }
+    fn set_playing(&self, on: bool) {
+        let mut s = self.state.borrow_mut();
+        s.playing = on;
+        s.last = on.then(Instant::now);
+    }
+    fn model_track(&self) -> Vec<dissector_core::validation::TimedPoint> {
+        self.rec.model_track(&dissector_core::Robot::default())
+    }
+}

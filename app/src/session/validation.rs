@@ -1,0 +1,159 @@
+//! The model's tip against an external tracker's, over a recorded session:
+//! the model track from a recording, tracker CSV (NDI Aurora export style),
+//! the report as JSON and every pair as CSV. Used by `validate` and by the
+//! replay screen's validation panel.
+
+use dissector_core::Robot;
+use dissector_core::validation::{TimedPoint, Validation, bending_plane_deg, validate};
+use nalgebra::Point3;
+use serde_json::json;
+use std::path::Path;
+
+/// The model's tip track from a recording: FK of the measured joints (the
+/// commanded ones where nothing was measured) at every recorded tick. A
+/// recording cut short is read up to where it ends.
+///
+/// # Errors
+/// The file cannot be read or holds no tick.
+pub fn model_track(path: &Path, robot: &Robot) -> Result<Vec<TimedPoint>, String> {
+    let mut out = Vec::new();
+    for (topic, log_time, v) in crate::session::read::read_messages(path)? {
+        if topic != "/control/tick" {
+            continue;
+        }
+        let j = if v["measured"].is_object() {
+            &v["measured"]
+        } else {
+            &v["commanded"]
+        };
+        if let Ok(j) = serde_json::from_value::<dissector_core::Joints>(j.clone()) {
+            out.push(TimedPoint {
+                t_s: log_time as f64 * 1e-9,
+                p: robot.forward(&j).tip_in_base(),
+            });
+        }
+    }
+    if out.is_empty() {
+        return Err(format!("{}: no control ticks with joints", path.display()));
+    }
+    Ok(out)
+}
+
+/// Tracker samples from CSV text: a header naming the columns (timestamp or
+/// time, x or tx, y or ty, z or tz, optional quality; case-insensitive),
+/// then one sample a line. Lines with a missing or non-numeric value (a
+/// "Missing" sensor) are skipped and counted.
+///
+/// # Errors
+/// No header with those columns, or no usable line.
+pub fn parse_tracker(name: &str, text: &str) -> Result<(Vec<TimedPoint>, usize), String> {
+    let mut lines = text.lines().filter(|l| !l.trim().is_empty());
+    let header: Vec<String> = lines
+        .next()
+        .ok_or_else(|| format!("{name}: empty"))?
+        .split(',')
+        .map(|c| c.trim().trim_matches('"').to_ascii_lowercase())
+        .collect();
+    let col = |names: &[&str]| header.iter().position(|h| names.contains(&h.as_str()));
+    let (Some(ti), Some(xi), Some(yi), Some(zi)) = (
+        col(&["timestamp", "time", "t", "t_s"]),
+        col(&["x", "tx", "x_mm"]),
+        col(&["y", "ty", "y_mm"]),
+        col(&["z", "tz", "z_mm"]),
+    ) else {
+        return Err(format!(
+            "{name}: the header must name timestamp, x, y and z columns; it has {header:?}"
+        ));
+    };
+    let mut out = Vec::new();
+    let mut skipped = 0;
+    for line in lines {
+        let f: Vec<&str> = line.split(',').map(str::trim).collect();
+        let num = |i: usize| {
+            f.get(i)
+                .and_then(|s| s.trim_matches('"').parse::<f64>().ok())
+                .filter(|v| v.is_finite())
+        };
+        match (num(ti), num(xi), num(yi), num(zi)) {
+            (Some(t), Some(x), Some(y), Some(z)) => out.push(TimedPoint {
+                t_s: t,
+                p: Point3::new(x, y, z),
+            }),
+            _ => skipped += 1,
+        }
+    }
+    out.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+    if out.is_empty() {
+        return Err(format!("{name}: no usable sample"));
+    }
+    Ok((out, skipped))
+}
+
+/// Every paired sample as CSV: time, model tip, tracker tip (base frame),
+/// error, bending plane (empty when straight).
+#[must_use]
+pub fn pairs_csv(v: &Validation) -> String {
+    let mut text = String::from("t_s,model_x_mm,model_y_mm,model_z_mm,tracker_x_mm,tracker_y_mm,tracker_z_mm,error_mm,bending_plane_deg\n");
+    for (t, m, k, e) in &v.samples {
+        let plane = bending_plane_deg(m).map(|p| p.to_string()).unwrap_or_default();
+        text.push_str(&format!(
+            "{t:.6},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{e:.4},{plane}\n",
+            m.x, m.y, m.z, k.x, k.y, k.z
+        ));
+    }
+    text
+}
+
+/// The report as JSON: offset, frame, RMSE and maximum, and per bending
+/// plane.
+#[must_use]
+pub fn report_json(v: &Validation) -> serde_json::Value {
+    let t = v.base_from_tracker.translation.vector;
+    let (roll, pitch, yaw) = v.base_from_tracker.rotation.euler_angles();
+    json!({
+        "pairs": v.pairs,
+        "offset_s": v.offset_s,
+        "base_from_tracker": {
+            "translation_mm": [t.x, t.y, t.z],
+            "rotation_rpy_deg": [roll.to_degrees(), pitch.to_degrees(), yaw.to_degrees()],
+        },
+        "rmse_mm": v.rmse_mm,
+        "max_mm": v.max_mm,
+        "by_bending_plane": v.by_plane.iter().map(|p| json!({
+            "plane_deg": p.plane_deg,
+            "pairs": p.pairs,
+            "rmse_mm": p.rmse_mm,
+            "max_mm": p.max_mm,
+        })).collect::<Vec<_>>(),
+    })
+}
+
+/// A model track against a tracker file, as the screen runs it.
+///
+/// # Errors
+/// The file unreadable or unusable, or no validation possible; in words.
+pub fn validate_against_file(model: &[TimedPoint], tracker: &Path, max_offset_s: f64) -> Result<Validation, String> {
+    let name = tracker.display().to_string();
+    let text = std::fs::read_to_string(tracker).map_err(|e| format!("cannot read {name}: {e}"))?;
+    let (samples, _) = parse_tracker(&name, &text)?;
+    validate(model, &samples, max_offset_s.abs()).map_err(|e| format!("{name}: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ndi_style_csv_with_missing_rows() {
+        let text = "Timestamp,Tx,Ty,Tz,Quality\n0.00,1,2,3,0.1\n0.02,Missing,,,\n0.01,4,5,6,0.2\n";
+        let (v, skipped) = parse_tracker("t.csv", text).unwrap();
+        assert_eq!(skipped, 1);
+        assert_eq!(v.len(), 2);
+        assert_eq!(v[1].p, Point3::new(4.0, 5.0, 6.0), "sorted by time");
+        assert!(
+            parse_tracker("t.csv", "a,b,c\n1,2,3\n")
+                .unwrap_err()
+                .contains("timestamp, x, y and z")
+        );
+    }
+}

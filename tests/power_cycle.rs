@@ -1,0 +1,313 @@
+//! A unit switched off, moved and switched on again, under a console that
+//! stays up: the console notices (the link goes quiet, the unit comes back
+//! with another boot identifier), stops, refuses motion, homes it again,
+//! and afterwards its measured joints are the tube's true ones.
+//!
+//! Over a real pseudo-terminal with the unit in this process on a simulated
+//! clock (the bytes go through the kernel; both sides step together), for a
+//! hundred seeds; and with the real `sim` process killed and started again
+//! a hundred times, each time from another seed, in real time.
+
+#[path = "support/bench.rs"]
+mod bench;
+
+use bench::{Bench, answer, calibration_of, homed_and_on, off, question};
+use dissector_console::control::contract::{HomingState, Intent, Snapshot};
+use dissector_console::control::controller::{ControlConfig, Controller};
+use dissector_console::unit::calibrations::{CalibrationSource, path_for};
+use dissector_core::{Joints, Robot};
+use dissector_device::link::{Link, LinkTiming, SerialTransport, Transport};
+use dissector_device::sim::{PowerOn, SimConfig, SimUnit};
+use dissector_device::supervisor::{Device, SupervisorConfig};
+use std::path::Path;
+
+#[test]
+fn a_hundred_power_cycles_are_noticed_refused_and_homed_again() {
+    let dir = std::env::temp_dir().join(format!("dissector-power-cycle-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let (mut worst_mm, mut worst_deg) = (0.0f64, 0.0f64);
+    for seed in 0..100u64 {
+        let cfg = SimConfig {
+            serial: format!("SIM-{:04}", 200 + seed % 5),
+            ..SimConfig::default()
+        };
+        let unit = SimUnit::powered_on(cfg, 3000 + seed, PowerOn::AtZero);
+        let cal = calibration_of(&unit);
+        std::fs::write(path_for(&dir, &unit.config().serial), cal.to_toml()).unwrap();
+        let mut b = Bench::new(unit, &dir);
+        // first power-up: homed, then teleoperation
+        assert!(
+            b.until(60_000, |s| s.homing.homed()),
+            "seed {seed}: first homing: {:?}",
+            b.snapshot().log
+        );
+        b.console.handle(b.t_us, Intent::Enable);
+        assert!(b.until(2_000, homed_and_on), "seed {seed}: drives on");
+        let first_boot = b.unit.boot_id();
+        // switched off for half a second, moved, switched on again
+        b.off = true;
+        assert!(
+            b.until(500, |s| !s.device.enabled),
+            "seed {seed}: the drives stop when the unit goes quiet"
+        );
+        b.unit.power_cycle(PowerOn::Random, 7000 + seed);
+        b.off = false;
+        assert_ne!(b.unit.boot_id(), first_boot);
+        // noticed: not homed, motion refused
+        assert!(
+            b.until(1_000, |s| !s.homing.homed() && !matches!(s.homing, HomingState::Unknown)),
+            "seed {seed}: the new power-up is noticed: {:?}",
+            b.snapshot().homing
+        );
+        b.console.handle(b.t_us, Intent::Enable);
+        b.step();
+        let s = b.snapshot();
+        assert!(
+            s.log.iter().any(|l| l.text.contains("restarted") || l.text.contains("not homed")),
+            "seed {seed}: said: {:?}",
+            s.log
+        );
+        assert!(s.device.measured.is_none(), "seed {seed}: no shape shown before homing");
+        // homed again, then the drives on for teleoperation
+        assert!(
+            b.until(90_000, |s| s.homing.homed()),
+            "seed {seed}: homed again: {:?}",
+            b.snapshot().homing
+        );
+        b.console.handle(b.t_us, Intent::Enable);
+        assert!(b.until(2_000, homed_and_on), "seed {seed}: drives on again");
+        let (mm, deg) = off(&b.snapshot().device.measured.unwrap(), &b.unit.true_joints());
+        assert!(mm < 0.01 && deg < 0.1, "seed {seed}: {mm} mm, {deg}°");
+        worst_mm = worst_mm.max(mm);
+        worst_deg = worst_deg.max(deg);
+    }
+    eprintln!("100 power cycles homed: worst {worst_mm:.5} mm, {worst_deg:.4}° from the truth");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A unit whose watchdog expired (the console stalled) and which is then
+/// switched off and on: the old unit's fault does not keep the new
+/// power-up from being homed.
+#[test]
+fn a_unit_faulted_then_power_cycled_is_homed_again() {
+    let dir = std::env::temp_dir().join(format!("dissector-power-cycle-fault-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let unit = SimUnit::powered_on(
+        SimConfig {
+            serial: "SIM-0290".into(),
+            ..SimConfig::default()
+        },
+        29,
+        PowerOn::AtZero,
+    );
+    std::fs::write(path_for(&dir, "SIM-0290"), calibration_of(&unit).to_toml()).unwrap();
+    let mut b = Bench::new(unit, &dir);
+    assert!(b.until(60_000, |s| s.homing.homed()));
+    b.console.handle(b.t_us, Intent::Enable);
+    assert!(b.until(2_000, homed_and_on));
+    b.console_stalled(150);
+    assert!(
+        b.until(200, |s| !s.device.faults.is_empty()),
+        "the watchdog's fault: {:?}",
+        b.snapshot().device
+    );
+    b.off = true;
+    assert!(b.until(500, |s| !s.device.enabled));
+    b.unit.power_cycle(PowerOn::Random, 2901);
+    b.off = false;
+    assert!(b.until(2_000, |s| !s.homing.homed()), "the new power-up is noticed");
+    assert!(
+        b.until(90_000, |s| s.homing.homed()),
+        "homed again: {:?}",
+        b.snapshot().log.iter().map(|l| &l.text).collect::<Vec<_>>()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A child process killed when dropped (a failing test leaves none behind).
+struct Killed(std::process::Child);
+
+impl Drop for Killed {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// The true joints the `sim` process writes to its truth file.
+fn truth(path: &Path) -> Option<(u32, Joints)> {
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()?;
+    let j = &v["joints"];
+    let f = |k: &str| j[k].as_f64();
+    Some((
+        v["boot_id"].as_u64()? as u32,
+        Joints {
+            q_p_mm: f("q_p")?,
+            d_p_mm: f("d_p")?,
+            phi_p_rad: f("phi_p")?,
+            q_d_mm: f("q_d")?,
+            d_d_mm: f("d_d")?,
+            phi_d_rad: f("phi_d")?,
+        },
+    ))
+}
+
+/// One console against one `sim` process on a pseudo-terminal, in real
+/// time: the process killed and started again with `--power-on random` and
+/// each of `seeds` in turn. The worst (mm, deg) from the truth.
+fn restart_the_sim_process(worker: usize, seeds: std::ops::Range<u64>) -> (f64, f64) {
+    use std::process::{Command, Stdio};
+    use std::time::{Duration, Instant};
+    let dir = std::env::temp_dir().join(format!("dissector-power-cycle-proc-{}-{worker}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let serial = format!("SIM-03{worker:02}");
+    let twin = SimUnit::new(
+        SimConfig {
+            serial: serial.clone(),
+            ..SimConfig::default()
+        },
+        1,
+    );
+    std::fs::write(path_for(&dir, &serial), calibration_of(&twin).to_toml()).unwrap();
+    let (master, slave) = serialport::TTYPort::pair().unwrap();
+    let slave_path = serialport::SerialPort::name(&slave).expect("the slave has a path");
+    let truth_file = dir.join("truth.json");
+    let start_sim = |seed: u64| {
+        Killed(
+            Command::new(env!("CARGO_BIN_EXE_dissector-console"))
+                .args([
+                    "sim",
+                    "--serial",
+                    &slave_path,
+                    "--uncalibrated",
+                    "--unit-serial",
+                    &serial,
+                    "--power-on",
+                    "random",
+                ])
+                .args(["--seed", &seed.to_string(), "--truth-file"])
+                .arg(&truth_file)
+                .stdin(Stdio::piped())
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap(),
+        )
+    };
+    let transport: Box<dyn Transport> = Box::new(SerialTransport::from_port(master, "pty".into()).unwrap());
+    let dev = Device::new(
+        Link::new(transport, LinkTiming::default()),
+        Robot::default(),
+        SupervisorConfig::default(),
+    );
+    let mut console = Controller::new(
+        dev,
+        ControlConfig {
+            tour_after_idle_us: None,
+            ..ControlConfig::default()
+        },
+        false,
+    );
+    console.set_calibration_source(CalibrationSource::Dir(dir.clone()));
+    console.set_auto_homing(true);
+    let clock = Instant::now();
+    let now = || clock.elapsed().as_micros() as u64;
+    let mut asked = None;
+    // real time: a tick every millisecond, the operator reading the truth
+    // file when homing asks
+    let mut run_until = |console: &mut Controller, ms: u64, done: &dyn Fn(&Snapshot) -> bool| -> bool {
+        let end = Instant::now() + Duration::from_millis(ms);
+        let mut next = Instant::now();
+        while Instant::now() < end {
+            console.tick(now());
+            let s = console.snapshot(now());
+            if done(&s) {
+                return true;
+            }
+            if let Some(q) = question(&s, &mut asked) {
+                match truth(&truth_file) {
+                    Some((_, j)) => console.handle(now(), Intent::Homing(answer(q, &j))),
+                    None => asked = None, // asked again once the file is there
+                }
+            }
+            next += Duration::from_millis(1);
+            std::thread::sleep(next.saturating_duration_since(Instant::now()));
+        }
+        false
+    };
+    let (mut worst_mm, mut worst_deg) = (0.0f64, 0.0f64);
+    let mut sim = start_sim(seeds.start);
+    let w = worker;
+    assert!(run_until(&mut console, 90_000, &|s| s.homing.homed()), "worker {w}: first homing");
+    console.handle(now(), Intent::Enable);
+    assert!(run_until(&mut console, 5_000, &homed_and_on), "worker {w}: drives on");
+    for seed in seeds.start + 1..seeds.end + 1 {
+        let before = console.snapshot(now()).homing.clone();
+        // killed, and started again with another seed: woken elsewhere
+        drop(sim);
+        assert!(
+            run_until(&mut console, 2_000, &|s| !s.device.enabled),
+            "seed {seed}: the drives stop when the unit goes quiet"
+        );
+        let _ = std::fs::remove_file(&truth_file);
+        sim = start_sim(seed);
+        assert!(
+            run_until(&mut console, 5_000, &|s| matches!(
+                &s.homing,
+                HomingState::Homing(_) | HomingState::NotHomed(_)
+            )),
+            "seed {seed}: the new power-up is noticed"
+        );
+        // refused until homed
+        console.handle(now(), Intent::Enable);
+        console.tick(now());
+        let s = console.snapshot(now());
+        assert!(
+            !s.homing.homed() && s.device.measured.is_none(),
+            "seed {seed}: no shape before homing"
+        );
+        assert!(
+            run_until(&mut console, 90_000, &|s| s.homing.homed()),
+            "seed {seed}: homed again: {:?}",
+            console.snapshot(now()).log
+        );
+        assert_ne!(console.snapshot(now()).homing, before, "seed {seed}: another power-up");
+        console.handle(now(), Intent::Enable);
+        assert!(run_until(&mut console, 5_000, &homed_and_on), "seed {seed}: drives on again");
+        // a truth file newer than the last move (ticking: a console that
+        // stops ticking for 100 ms trips the unit's watchdog)
+        run_until(&mut console, 120, &|_| false);
+        let (_, j) = truth(&truth_file).expect("the sim's truth");
+        let (mm, deg) = off(&console.snapshot(now()).device.measured.unwrap(), &j);
+        assert!(mm < 0.01 && deg < 0.1, "seed {seed}: {mm} mm, {deg}°");
+        worst_mm = worst_mm.max(mm);
+        worst_deg = worst_deg.max(deg);
+    }
+    drop(sim);
+    let _ = std::fs::remove_dir_all(&dir);
+    (worst_mm, worst_deg)
+}
+
+/// The Must-show of the bring-up: a hundred restarts of the `sim` process,
+/// each woken at a random pose from another seed, in one run (ten
+/// consoles side by side, ten restarts each: homing takes seconds of real
+/// time).
+#[test]
+fn the_sim_process_killed_and_started_again_a_hundred_times_is_homed_again_each_time() {
+    let workers: Vec<_> = (0..10usize)
+        .map(|w| {
+            let first = 100 + 100 * w as u64;
+            std::thread::spawn(move || restart_the_sim_process(w, first..first + 10))
+        })
+        .collect();
+    let (mut mm, mut deg) = (0.0f64, 0.0f64);
+    for w in workers {
+        let (a, b) = w.join().expect("a worker passed");
+        mm = mm.max(a);
+        deg = deg.max(b);
+    }
+    eprintln!("100 restarts of the sim process homed: worst {mm:.5} mm, {deg:.4}° from its truth");
+}

@@ -292,15 +292,15 @@ fn restart_the_sim_process(worker: usize, seeds: std::ops::Range<u64>) -> (f64, 
 }
 
 /// The Must-show of the bring-up: a hundred restarts of the `sim` process,
-/// each woken at a random pose from another seed, in one run (ten
-/// consoles side by side, ten restarts each: homing takes seconds of real
+/// each woken at a random pose from another seed, in one run (four
+/// consoles side by side, twenty-five restarts each: homing takes seconds of real
 /// time).
 #[test]
 fn the_sim_process_killed_and_started_again_a_hundred_times_is_homed_again_each_time() {
-    let workers: Vec<_> = (0..10usize)
+    let workers: Vec<_> = (0..4usize)
         .map(|w| {
             let first = 100 + 100 * w as u64;
-            std::thread::spawn(move || restart_the_sim_process(w, first..first + 10))
+            std::thread::spawn(move || restart_the_sim_process(w, first..first + 25))
         })
         .collect();
     let (mut mm, mut deg) = (0.0f64, 0.0f64);

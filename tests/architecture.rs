@@ -21,6 +21,7 @@ use std::path::{Path, PathBuf};
 /// The layers, bottom first: a folder may import only folders of a lower
 /// layer (and its own files, without a circle).
 const LAYERS: &[&[&str]] = &[
+    &["limits"],
     &["platform", "signals", "video"],
     &["config"],
     &["unit"],

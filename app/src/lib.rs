@@ -12,6 +12,7 @@
 //! unit                        the actuation unit opened, calibration files
 //! config                      the device configuration file
 //! platform · signals · video  the operating system, signals, video capture
+//! limits                      every input's limit; the one bounded reader
 //! ```
 
 pub mod cli;
@@ -19,6 +20,7 @@ pub mod config;
 pub mod control;
 pub mod input;
 pub mod launch;
+pub mod limits;
 pub mod platform;
 pub mod session;
 pub mod signals;

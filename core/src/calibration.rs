@@ -339,7 +339,7 @@ impl CalibrationFile {
         let bad = |field: String, value: String, allowed: &str| CalibrationError::Invalid {
             file: file.to_owned(),
             field,
-            value,
+            value: crate::config::shown(&value),
             allowed: allowed.to_owned(),
         };
         if self.version != FILE_VERSION {
@@ -410,8 +410,8 @@ impl CalibrationFile {
         } else {
             Err(CalibrationError::OtherUnit {
                 file: file.to_owned(),
-                file_serial: self.unit_serial.clone(),
-                connected: connected_serial.to_owned(),
+                file_serial: crate::config::shown(&self.unit_serial),
+                connected: crate::config::shown(connected_serial),
             })
         }
     }
@@ -480,7 +480,7 @@ impl CalibrationFile {
         let bad = |field: String, value: String, allowed: String| CalibrationError::Invalid {
             file: file.to_owned(),
             field,
-            value,
+            value: crate::config::shown(&value),
             allowed,
         };
         for (k, (m, d)) in self.motors.iter().zip(robot.drives()).enumerate() {
@@ -546,14 +546,22 @@ pub fn angle_between(a: f64, b: f64) -> f64 {
 /// be megabytes long).
 #[must_use]
 pub fn toml_error(text: &str, e: &toml::de::Error) -> String {
+    // the parser's message may quote a value of the file: at most 200 characters of it
+    let message = e.message();
+    let message = match message.char_indices().nth(200) {
+        Some((at, _)) => format!("{}…", &message[..at]),
+        None => message.to_owned(),
+    };
     match e.span() {
         Some(span) => {
-            let before = &text.as_bytes()[..span.start.min(text.len())];
+            let before = text.as_bytes().get(..span.start.min(text.len())).unwrap_or_default();
             let line = before.iter().filter(|&&b| b == b'\n').count() + 1;
-            let col = before.iter().rev().take_while(|&&b| b != b'\n').count() + 1;
-            format!("line {line}, column {col}: {}", e.message())
+            // characters, not bytes, from the line's start
+            let start = before.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+            let col = String::from_utf8_lossy(&before[start..]).chars().count() + 1;
+            format!("line {line}, column {col}: {message}")
         }
-        None => e.message().to_owned(),
+        None => message,
     }
 }
 

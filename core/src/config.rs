@@ -26,8 +26,23 @@ pub enum ConfigError {
 fn invalid(field: &str, value: impl fmt::Display, allowed: impl Into<String>) -> ConfigError {
     ConfigError::Invalid {
         field: field.to_owned(),
-        value: value.to_string(),
+        value: shown(&value.to_string()),
         allowed: allowed.into(),
+    }
+}
+
+/// A value as an error repeats it: a long number in exponent form, any
+/// other long text cut to 80 characters.
+pub(crate) fn shown(value: &str) -> String {
+    if value.len() <= 40 {
+        return value.to_owned();
+    }
+    if let Ok(v) = value.parse::<f64>() {
+        return format!("{v:e}");
+    }
+    match value.char_indices().nth(80) {
+        Some((at, _)) => format!("{}…", &value[..at]),
+        None => value.to_owned(),
     }
 }
 
@@ -304,11 +319,6 @@ fn within(field: &str, v: f64, lo: f64, hi: f64, allowed: &str) -> Result<f64, C
     }
 }
 
-fn positive(field: &str, v: f64) -> Result<f64, ConfigError> {
-    finite(field, v)?;
-    if v > 0.0 { Ok(v) } else { Err(invalid(field, v, "> 0")) }
-}
-
 fn range(field: &str, r: [f64; 2], lo: f64, hi: f64, unit: &str) -> Result<Range, ConfigError> {
     let shown = format!("[{}, {}]", r[0], r[1]);
     if !(r[0].is_finite() && r[1].is_finite()) {
@@ -323,8 +333,35 @@ fn range(field: &str, r: [f64; 2], lo: f64, hi: f64, unit: &str) -> Result<Range
     Ok(Range::new(r[0], r[1]))
 }
 
+/// Upper bounds of a robot description's geometry: generous for any
+/// concentric push/pull robot of this family (instruments of a few mm
+/// across and a few hundred long), and what keeps every computation on it
+/// (the workspace raster, the scene's meshes) bounded.
+pub mod bounds {
+    /// Outer diameter of any tube, mm.
+    pub const TUBE_OD_MM: f64 = 30.0;
+    /// Steerable section of a segment, mm.
+    pub const STEERABLE_MM: f64 = 500.0;
+    /// Compliant section of a segment, mm.
+    pub const COMPLIANT_MM: f64 = 2000.0;
+    /// Thread or lead pitch, mm per output turn.
+    pub const PITCH_MM: f64 = 100.0;
+    /// Magnitude of a gear ratio.
+    pub const GEAR_RATIO: f64 = 10_000.0;
+    /// Magnitude of a motor's zero offset, rad (a thousand turns).
+    pub const ZERO_OFFSET_RAD: f64 = 2000.0 * std::f64::consts::PI;
+    /// Counts per turn of any encoder.
+    pub const COUNTS_PER_TURN: u32 = 1 << 24;
+}
+
 fn tube(field: &str, t: &RawTube) -> Result<Tube, ConfigError> {
-    let od = positive(&format!("{field}.od_mm"), t.od_mm)?;
+    let od = within(
+        &format!("{field}.od_mm"),
+        t.od_mm,
+        f64::MIN_POSITIVE,
+        bounds::TUBE_OD_MM,
+        "(0, 30] mm",
+    )?;
     let id = finite(&format!("{field}.id_mm"), t.id_mm)?;
     if !(id > 0.0 && id < od) {
         return Err(invalid(&format!("{field}.id_mm"), id, format!("> 0 and < od_mm ({od})")));
@@ -345,8 +382,20 @@ fn segment(name: &str, s: &RawSegment) -> Result<Segment, ConfigError> {
     let seg = Segment {
         outer,
         inner,
-        steerable_mm: positive(&format!("{name}.steerable_mm"), s.steerable_mm)?,
-        compliant_mm: within(&format!("{name}.compliant_mm"), s.compliant_mm, 0.0, f64::MAX, ">= 0")?,
+        steerable_mm: within(
+            &format!("{name}.steerable_mm"),
+            s.steerable_mm,
+            f64::MIN_POSITIVE,
+            bounds::STEERABLE_MM,
+            "(0, 500] mm",
+        )?,
+        compliant_mm: within(
+            &format!("{name}.compliant_mm"),
+            s.compliant_mm,
+            0.0,
+            bounds::COMPLIANT_MM,
+            "[0, 2000] mm",
+        )?,
         theta_max_rad: within(
             &format!("{name}.theta_max_deg"),
             s.theta_max_deg,
@@ -371,7 +420,13 @@ fn segment(name: &str, s: &RawSegment) -> Result<Segment, ConfigError> {
 }
 
 fn drive(field: &str, d: &RawDrive) -> Result<MotorDrive, ConfigError> {
-    let gear_ratio = finite(&format!("{field}.gear_ratio"), d.gear_ratio)?;
+    let gear_ratio = within(
+        &format!("{field}.gear_ratio"),
+        d.gear_ratio,
+        -bounds::GEAR_RATIO,
+        bounds::GEAR_RATIO,
+        "within ±10000",
+    )?;
     if gear_ratio.abs() < 1e-9 {
         return Err(invalid(&format!("{field}.gear_ratio"), gear_ratio, "non-zero"));
     }
@@ -381,14 +436,32 @@ fn drive(field: &str, d: &RawDrive) -> Result<MotorDrive, ConfigError> {
     Ok(MotorDrive {
         gear_ratio,
         sign: f64::from(d.sign),
-        zero_offset_rad: finite(&format!("{field}.zero_offset_rad"), d.zero_offset_rad)?,
+        zero_offset_rad: within(
+            &format!("{field}.zero_offset_rad"),
+            d.zero_offset_rad,
+            -bounds::ZERO_OFFSET_RAD,
+            bounds::ZERO_OFFSET_RAD,
+            "within ±2000π rad (a thousand turns)",
+        )?,
     })
 }
 
 fn module(name: &str, m: &RawModule) -> Result<ModuleTransmission, ConfigError> {
     Ok(ModuleTransmission {
-        thread_pitch_mm: positive(&format!("{name}.thread_pitch_mm"), m.thread_pitch_mm)?,
-        lead_pitch_mm: positive(&format!("{name}.lead_pitch_mm"), m.lead_pitch_mm)?,
+        thread_pitch_mm: within(
+            &format!("{name}.thread_pitch_mm"),
+            m.thread_pitch_mm,
+            1e-6,
+            bounds::PITCH_MM,
+            "[1e-6, 100] mm",
+        )?,
+        lead_pitch_mm: within(
+            &format!("{name}.lead_pitch_mm"),
+            m.lead_pitch_mm,
+            1e-6,
+            bounds::PITCH_MM,
+            "[1e-6, 100] mm",
+        )?,
         spline: drive(&format!("{name}.spline"), &m.spline)?,
         thread: drive(&format!("{name}.thread"), &m.thread)?,
         lead: drive(&format!("{name}.lead"), &m.lead)?,
@@ -410,7 +483,7 @@ impl Robot {
     /// [`ConfigError::Parse`] for text that is not a robot description,
     /// [`ConfigError::Invalid`] naming the first field out of range.
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
-        let raw: RawRobot = toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
+        let raw: RawRobot = toml::from_str(text).map_err(|e| ConfigError::Parse(crate::calibration::toml_error(text, &e)))?;
         if raw.version != 1 {
             return Err(invalid("version", raw.version, "1"));
         }
@@ -468,11 +541,13 @@ impl Robot {
         }
 
         let t = &raw.transmission;
-        if t.magnetic_counts_per_turn == 0 {
-            return Err(invalid("transmission.magnetic_counts_per_turn", 0, ">= 1"));
-        }
-        if t.motor_counts_per_turn == 0 {
-            return Err(invalid("transmission.motor_counts_per_turn", 0, ">= 1"));
+        for (name, n) in [
+            ("transmission.magnetic_counts_per_turn", t.magnetic_counts_per_turn),
+            ("transmission.motor_counts_per_turn", t.motor_counts_per_turn),
+        ] {
+            if !(1..=bounds::COUNTS_PER_TURN).contains(&n) {
+                return Err(invalid(name, n, "1 ... 16777216"));
+            }
         }
         let transmission = TransmissionConfig {
             compensate_distal_shortening: t.compensate_distal_shortening,

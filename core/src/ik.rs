@@ -205,10 +205,14 @@ impl IkSolver {
     #[must_use]
     pub fn solve(&self, target: &IkTarget, seed: Option<&Joints>) -> IkSolution {
         let mut evals = 0u32;
-        let target_ok =
-            target.tip_in_base.coords.iter().all(|v| v.is_finite()) && target.z_in_base.is_none_or(|z| z.iter().all(|v| v.is_finite()));
+        let target_ok = target
+            .tip_in_base
+            .coords
+            .iter()
+            .all(|v| v.is_finite() && v.abs() <= crate::INPUT_LIMIT)
+            && target.z_in_base.is_none_or(|z| z.iter().all(|v| v.is_finite()));
         let seed_x = seed.map(|s| self.robot.in_force(s).to_vector());
-        let seed_x = seed_x.filter(|x| x.iter().all(|v| v.is_finite()));
+        let seed_x = seed_x.filter(|x| x.iter().all(|v| v.is_finite() && v.abs() <= crate::INPUT_LIMIT));
 
         // Optional trust box around the seed.
         let step_box = |b: &[Range; 6]| -> [Range; 6] {
@@ -639,13 +643,12 @@ impl IkSolver {
             // The bending direction of a positive pull; a negative pull range
             // would bend the other way.
             let sign = if b[i - 1].max > 0.0 { 1.0 } else { -1.0 };
-            let mut want = (sign * local.y).atan2(sign * local.x);
-            // nearest equivalent angle to the current one
-            while want - x[i] > PI {
-                want -= 2.0 * PI;
-            }
-            while want - x[i] < -PI {
-                want += 2.0 * PI;
+            let want = (sign * local.y).atan2(sign * local.x);
+            // nearest equivalent angle to the current one (no loop: a huge
+            // current angle would make one endless)
+            let want = x[i] + (want - x[i] + PI).rem_euclid(2.0 * PI) - PI;
+            if !want.is_finite() {
+                continue;
             }
             let mut y = *x;
             y[i] = b[i].clamp(want);

@@ -79,11 +79,38 @@ impl Joints {
         let v = self.to_vector();
         (0..6).find(|&i| !v[i].is_finite()).map(|i| joint::NAMES[i])
     }
+    /// The first joint, by name with its value, that is not a finite number
+    /// within [`INPUT_LIMIT`] (mm or rad): beyond it no robot of this family
+    /// has a meaning, and the model's sums lose every digit.
+    #[must_use]
+    pub fn first_outside_input_limit(&self) -> Option<(&'static str, f64)> {
+        let v = self.to_vector();
+        (0..6)
+            .find(|&i| !(v[i].is_finite() && v[i].abs() <= INPUT_LIMIT))
+            .map(|i| (joint::NAMES[i], v[i]))
+    }
     /// Nested distal segment (`q_d < 0`).
     #[must_use]
     pub fn is_nested(&self) -> bool {
         self.q_d_mm < 0.0
     }
+}
+
+/// The largest magnitude of a joint (mm or rad) or a task-space coordinate
+/// (mm) taken from outside: ten metres, or about 1600 turns. Every range
+/// a robot description may give lies well inside it.
+pub const INPUT_LIMIT: f64 = 1.0e4;
+
+/// A direction from outside as a unit vector: finite, not zero, and scaled
+/// before it is normalised (so `[1e200, 1e200, 0]` is a direction, not an
+/// overflow to zero).
+#[must_use]
+pub fn unit_direction(v: [f64; 3]) -> Option<nalgebra::Unit<Vector3<f64>>> {
+    let largest = v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    if !largest.is_finite() || largest == 0.0 {
+        return None;
+    }
+    nalgebra::Unit::try_new(Vector3::from(v) / largest, 1e-12)
 }
 
 /// What forward kinematics gives for one joint vector.
@@ -520,7 +547,14 @@ pub struct TaskJacobian {
 impl TaskJacobian {
     #[must_use]
     pub fn new(matrix: Matrix6<f64>, nested: bool) -> Self {
-        let mut sv = matrix.singular_values();
+        // nalgebra's SVD iterates until convergence when not bounded, and a
+        // non-finite matrix never converges: bounded, and a failure is a
+        // rank of zero (singular).
+        let mut sv = if matrix.iter().all(|x| x.is_finite()) {
+            nalgebra::linalg::SVD::try_new(matrix, false, false, f64::EPSILON, 1000).map_or_else(Vector6::zeros, |svd| svd.singular_values)
+        } else {
+            Vector6::zeros()
+        };
         sv.as_mut_slice().sort_by(|a, b| b.total_cmp(a));
         let expected_rank = if nested { 4 } else { 5 };
         let top = sv[0];

@@ -28,4 +28,4 @@ pub mod workspace;
 
 pub use config::{ConfigError, Range, Robot};
 pub use ik::{IkOptions, IkSolution, IkSolver, IkStatus, IkTarget};
-pub use kinematics::{BackbonePoint, Forward, Joints, Section, TaskJacobian};
+pub use kinematics::{BackbonePoint, Forward, INPUT_LIMIT, Joints, Section, TaskJacobian, unit_direction};

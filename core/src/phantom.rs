@@ -115,7 +115,7 @@ struct RawClot {
 fn invalid(field: String, value: impl std::fmt::Display, allowed: &str) -> ConfigError {
     ConfigError::Invalid {
         field,
-        value: value.to_string(),
+        value: crate::config::shown(&value.to_string()),
         allowed: allowed.to_owned(),
     }
 }
@@ -155,7 +155,7 @@ impl Phantom {
     /// [`MAX_VESSELS`] vessels, a robot base (the origin) outside the lumen,
     /// a clot outside it.
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
-        let raw: RawPhantom = toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
+        let raw: RawPhantom = toml::from_str(text).map_err(|e| ConfigError::Parse(crate::calibration::toml_error(text, &e)))?;
         if raw.version != 1 {
             return Err(invalid("version".into(), raw.version, "1"));
         }
@@ -171,6 +171,13 @@ impl Phantom {
                     format!("vessel[{k}].to_mm"),
                     format!("{:?}", v.to_mm),
                     "at least 1 mm from from_mm",
+                ));
+            }
+            if v.name.chars().count() > 64 {
+                return Err(invalid(
+                    format!("vessel[{k}].name"),
+                    format!("{} characters", v.name.chars().count()),
+                    "at most 64 characters",
                 ));
             }
             vessels.push(Vessel {

@@ -59,10 +59,84 @@ pub struct WorkspaceReport {
 pub enum WorkspaceError {
     #[error("the workspace is a solid of revolution only with a full phi_p range; this one is {width_deg:.1} degrees wide")]
     PartialRotation { width_deg: f64 },
-    #[error("samples_per_axis = {0} is out of range: allowed 2 ... 512")]
-    Samples(usize),
-    #[error("cell_mm = {0} is out of range: allowed 0.01 ... 5 mm")]
-    Cell(f64),
+    #[error("samples_per_axis = {given} is out of range: allowed 2 ... {largest}{why}")]
+    Samples { given: usize, largest: usize, why: &'static str },
+    #[error("cell_mm = {given} is out of range: allowed {smallest:.3} ... 5 mm{why}")]
+    Cell { given: f64, smallest: f64, why: String },
+}
+
+/// The most tip evaluations one pass may make: the free-distal grid takes
+/// `samples^4` (and fills about 12 triangles per sample), so 64 samples a
+/// pass; a report refines to twice its samples, so it takes at most 32.
+pub const MAX_EVALUATIONS: u64 = 1 << 24;
+/// The most cells of one pass's `(r, z)` raster (a byte each).
+pub const MAX_CELLS: u64 = 64 << 20;
+
+/// The `(r, z)` raster's half-extent for `robot`, mm.
+fn reach_mm(robot: &Robot) -> f64 {
+    let jr = &robot.joints;
+    jr.q_p_mm.max.abs().max(jr.q_p_mm.min.abs())
+        + jr.q_d_mm.max.max(0.0)
+        + robot.proximal.steerable_mm
+        + robot.distal.steerable_mm
+        + robot.tip_offset_mm
+        + 1.0
+}
+
+/// The cells of a raster of `cell` mm for `robot`.
+fn cells(robot: &Robot, cell: f64) -> f64 {
+    let reach = reach_mm(robot);
+    (reach / cell).ceil() * (2.0 * reach / cell).ceil()
+}
+
+/// Whether `opts` (and, with `refined`, the pass at twice the samples and
+/// half the cell) fit the budget; the error names the value given and the
+/// largest (smallest) allowed.
+///
+/// # Errors
+/// [`WorkspaceError::Samples`] or [`WorkspaceError::Cell`].
+pub fn check_options(robot: &Robot, opts: &WorkspaceOptions, refined: bool) -> Result<(), WorkspaceError> {
+    let factor = if refined { 2 } else { 1 };
+    let largest = 64 / factor;
+    let n = opts.samples_per_axis;
+    if !(2..=largest).contains(&n) {
+        return Err(WorkspaceError::Samples {
+            given: n,
+            largest,
+            why: if refined {
+                " (the refined pass doubles them; 64^4 tip evaluations is the budget)"
+            } else {
+                " (64^4 tip evaluations is the budget)"
+            },
+        });
+    }
+    let cell = opts.cell_mm;
+    let finest = cell / factor as f64;
+    // the smallest cell whose (refined) raster fits MAX_CELLS
+    let reach = reach_mm(robot);
+    let smallest = (reach * (2.0 / MAX_CELLS as f64).sqrt() * factor as f64 * 1.001).max(0.01);
+    if !(cell.is_finite() && (smallest..=5.0).contains(&cell)) {
+        let why = if cell.is_finite() && cell < smallest && cell >= 0.01 {
+            format!(
+                " for this robot (a raster of {:.0} M cells{}; {} M is the budget)",
+                cells(robot, finest) / 1e6,
+                if refined {
+                    format!(" at the refined {finest} mm")
+                } else {
+                    String::new()
+                },
+                MAX_CELLS >> 20
+            )
+        } else {
+            String::new()
+        };
+        return Err(WorkspaceError::Cell {
+            given: cell,
+            smallest,
+            why,
+        });
+    }
+    Ok(())
 }
 
 struct Raster {
@@ -140,20 +214,10 @@ fn rasterize(robot: &Robot, opts: &WorkspaceOptions) -> Result<(Raster, u64), Wo
             width_deg: width.to_degrees(),
         });
     }
+    check_options(robot, opts, false)?;
     let n = opts.samples_per_axis;
-    if !(2..=512).contains(&n) {
-        return Err(WorkspaceError::Samples(n));
-    }
     let cell = opts.cell_mm;
-    if !(0.01..=5.0).contains(&cell) {
-        return Err(WorkspaceError::Cell(cell));
-    }
-    let reach = jr.q_p_mm.max.abs().max(jr.q_p_mm.min.abs())
-        + jr.q_d_mm.max.max(0.0)
-        + robot.proximal.steerable_mm
-        + robot.distal.steerable_mm
-        + robot.tip_offset_mm
-        + 1.0;
+    let reach = reach_mm(robot);
     let nr = (reach / cell).ceil() as usize;
     let nz = (2.0 * reach / cell).ceil() as usize;
     let mut raster = Raster {
@@ -387,6 +451,8 @@ fn marching_squares(filled: &[bool], nr: usize, nz: usize, cell: f64, z0: f64) -
 /// # Errors
 /// As [`workspace_volume`].
 pub fn workspace_report(robot: &Robot, opts: &WorkspaceOptions) -> Result<WorkspaceReport, WorkspaceError> {
+    // the person's values are checked, not the refined pass's
+    check_options(robot, opts, true)?;
     let volume = workspace_volume(robot, opts)?;
     let refined = workspace_volume(
         robot,
@@ -497,5 +563,32 @@ mod tests {
             workspace_volume(&r, &WorkspaceOptions::default()),
             Err(WorkspaceError::PartialRotation { .. })
         ));
+    }
+
+    #[test]
+    fn settings_beyond_the_budget_are_refused_naming_the_value_given() {
+        let r = Robot::default();
+        let opts = |n, cell_mm| WorkspaceOptions {
+            samples_per_axis: n,
+            cell_mm,
+        };
+        let e = workspace_report(&r, &opts(512, 0.2)).unwrap_err().to_string();
+        assert!(e.starts_with("samples_per_axis = 512 is out of range: allowed 2 ... 32"), "{e}");
+        assert!(check_options(&r, &opts(32, 0.2), true).is_ok());
+        assert!(check_options(&r, &opts(33, 0.2), true).is_err());
+        assert!(check_options(&r, &opts(64, 0.2), false).is_ok());
+        // the person's cell is named, not the refined pass's half of it
+        let e = workspace_report(&r, &opts(16, 0.01)).unwrap_err().to_string();
+        assert!(e.starts_with("cell_mm = 0.01 is out of range: allowed 0.0"), "{e}");
+        assert!(e.contains("at the refined 0.005 mm"), "{e}");
+        assert!(!e.contains("cell_mm = 0.005"), "{e}");
+        let WorkspaceError::Cell { smallest, .. } = workspace_report(&r, &opts(16, 0.01)).unwrap_err() else {
+            panic!()
+        };
+        assert!(check_options(&r, &opts(16, smallest), true).is_ok());
+        assert!(cells(&r, smallest / 2.0) <= MAX_CELLS as f64);
+        for bad in [f64::NAN, f64::INFINITY, -1.0, 0.0, 6.0] {
+            assert!(check_options(&r, &opts(16, bad), true).is_err(), "{bad}");
+        }
     }
 }

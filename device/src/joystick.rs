@@ -73,10 +73,16 @@ impl PairingKey {
     /// # Errors
     /// A message saying what is wrong with the text.
     pub fn from_hex(text: &str) -> Result<Self, String> {
+        // The key is never repeated in a message: it is a secret.
         let t = text.trim();
-        if t.len() != 64 {
-            return Err(format!("a pairing key is 64 hex digits; this one has {}", t.len()));
+        let count = t.chars().count();
+        if count != 64 {
+            return Err(format!("a pairing key is 64 hex digits; this one has {count} characters"));
         }
+        if let Some(at) = t.chars().position(|c| !c.is_ascii_hexdigit()) {
+            return Err(format!("character {} of the pairing key is not a hex digit (0-9, a-f)", at + 1));
+        }
+        // 64 ASCII hex digits: every slice below is on a character boundary
         let mut k = [0u8; 32];
         for (i, byte) in k.iter_mut().enumerate() {
             *byte = u8::from_str_radix(&t[2 * i..2 * i + 2], 16).map_err(|_| format!("not a hex digit pair at position {}", 2 * i))?;
@@ -357,6 +363,12 @@ mod tests {
         assert_eq!(k.0, [10u8; 32]);
         assert!(PairingKey::from_hex("abc").unwrap_err().contains("64 hex"));
         assert!(PairingKey::from_hex(&"zz".repeat(32)).is_err());
+        // a sign is not a digit; multi-byte characters are counted, not sliced
+        assert!(PairingKey::from_hex(&"+f".repeat(32)).unwrap_err().contains("character 1 "));
+        let e = PairingKey::from_hex(&("€".repeat(21) + "a")).unwrap_err();
+        assert!(e.contains("22 characters") && !e.contains('€'), "{e}");
+        let e = PairingKey::from_hex(&("a".repeat(63) + "€")).unwrap_err();
+        assert!(e.contains("character 64 "), "{e}");
         assert_eq!(format!("{k:?}"), "PairingKey(…)");
     }
 }

@@ -29,7 +29,8 @@ pub struct CalibrateArgs {
     out: Option<PathBuf>,
     /// The simulated operator's misjudgement of the handle mark, degrees
     /// (finite, within ±45; the verification refuses more than 3°).
-    #[arg(long, default_value_t = 0.02, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = 0.02, allow_negative_numbers = true,
+          value_parser = crate::limits::finite_in(-MAX_EYE_ERROR_DEG, MAX_EYE_ERROR_DEG, "°"))]
     eye_error_deg: f64,
     /// A unit fault to inject: hall-missing:AXIS, reversed-encoder:MOTOR,
     /// slip:MOTOR, weak-magnet:MOTOR (axis 0-1, motor 0-5).
@@ -37,7 +38,7 @@ pub struct CalibrateArgs {
     fault: Option<String>,
     /// Pause halfway through writing the file (for the test that kills a
     /// save).
-    #[arg(long, hide = true)]
+    #[arg(long, hide = true, value_parser = crate::limits::whole_in(0, 60_000))]
     stall_save_ms: Option<u64>,
 }
 
@@ -45,6 +46,7 @@ pub struct CalibrateArgs {
 const MAX_EYE_ERROR_DEG: f64 = 45.0;
 
 pub fn parse_fault(s: &str) -> Result<UnitFault, String> {
+    let s = &crate::limits::quote(s, crate::limits::QUOTE_MAX_CHARS);
     let (kind, n) = s.split_once(':').ok_or_else(|| format!("--fault {s:?}: expected KIND:NUMBER"))?;
     let n: usize = n.parse().map_err(|_| format!("--fault {s:?}: {n:?} is not a number"))?;
     let motor = |n: usize| {

@@ -11,6 +11,7 @@ use crate::control::contract::{CalibrationState, HomingState, InputPoller, Input
 use crate::control::controller::{ControlConfig, Controller};
 use crate::control::realtime;
 use crate::launch::window::{self, Options};
+use crate::limits;
 use crate::session::record::{Recorder, recording_path};
 use crate::signals::StopRequest;
 use crate::unit::calibrations::CalibrationSource;
@@ -19,7 +20,6 @@ use clap::Args;
 use dissector_core::Robot;
 use dissector_device::homing::{Action, HomingStatus, HomingStep, Question};
 use serde_json::json;
-use std::io::{BufRead, Read};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -30,10 +30,10 @@ pub struct DemoArgs {
     #[arg(long)]
     headless: bool,
     /// How long the scripted session runs once the unit is homed, seconds.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 10.0, value_parser = crate::limits::finite_in(0.001, MAX_SECONDS, " s (a day)"))]
     seconds: f64,
     /// Control rate, Hz.
-    #[arg(long, default_value_t = 1000.0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1000.0, value_parser = crate::limits::finite_in(10.0, 5000.0, " Hz"))]
     rate_hz: f64,
     /// Record the session in MCAP: a file, or a folder for a file named by
     /// date, time and unit serial.
@@ -94,15 +94,23 @@ fn ask_stdin(q: Question) -> Option<Action> {
         Question::Straight { .. } => ["straight", "towards", "away"].as_slice(),
         Question::DistalOut => ["out", "in"].as_slice(),
     };
-    eprintln!("{}", json!({ "question": q.text(), "answers": answers }));
-    let mut line = String::new();
-    loop {
-        line.clear();
+    thread_local! {
         // a bounded line: an answer is a word
-        let mut limited = std::io::stdin().lock().take(256);
-        if limited.read_line(&mut line).ok()? == 0 {
-            return None; // no operator
-        }
+        static ANSWERS: std::cell::RefCell<limits::Lines<std::io::StdinLock<'static>>> =
+            std::cell::RefCell::new(limits::lines_of_at_most(std::io::stdin().lock(), 256));
+    }
+    eprintln!("{}", json!({ "question": q.text(), "answers": answers }));
+    loop {
+        let line = match ANSWERS.with(|a| a.borrow_mut().next())? {
+            Ok(line) => line,
+            Err(e) => {
+                eprintln!("{}", json!({ "not_an_answer": e.to_string(), "answers": answers }));
+                if e.ends_input() {
+                    return None; // no operator
+                }
+                continue;
+            }
+        };
         let a = match line.trim() {
             "straight" => Action::Straight,
             "towards" => Action::BentTowardsMark,
@@ -110,7 +118,10 @@ fn ask_stdin(q: Question) -> Option<Action> {
             "out" => Action::DistalOut,
             "in" => Action::DistalIn,
             other => {
-                eprintln!("{}", json!({ "not_an_answer": other, "answers": answers }));
+                eprintln!(
+                    "{}",
+                    json!({ "not_an_answer": limits::quote(other, limits::QUOTE_MAX_CHARS), "answers": answers })
+                );
                 continue;
             }
         };

@@ -8,10 +8,10 @@
 //! read. At the end of input the joystick falls silent, as when it is
 //! switched off: the console releases the deadman 100 ms later.
 
+use crate::limits::{QUOTE_MAX_CHARS, lines, quote};
 use clap::Args;
 use dissector_device::joystick::{JoystickState, PairingKey, SegmentSwitch, button, encode};
 use serde::Deserialize;
-use std::io::BufRead;
 use std::net::{SocketAddr, UdpSocket};
 use std::process::ExitCode;
 use std::sync::mpsc;
@@ -29,8 +29,8 @@ pub struct JoystickArgs {
     #[arg(long, default_value_t = 1)]
     device_id: u32,
     /// Packets per second.
-    #[arg(long, default_value_t = 100)]
-    rate_hz: u32,
+    #[arg(long, default_value_t = 100, value_parser = crate::limits::whole_in(1, 1000))]
+    rate_hz: u64,
 }
 
 #[derive(Debug, Deserialize, Default)]
@@ -48,6 +48,9 @@ struct Line {
     hold_ms: Option<u64>,
 }
 
+/// The longest a line may hold its state, ms.
+const MAX_HOLD_MS: u64 = 3_600_000;
+
 fn state_of(line: &Line) -> Result<JoystickState, String> {
     if !(line.x.is_finite() && line.y.is_finite()) {
         return Err("x and y must be finite numbers".into());
@@ -55,8 +58,14 @@ fn state_of(line: &Line) -> Result<JoystickState, String> {
     let segment = match line.segment.as_deref() {
         None | Some("proximal") => SegmentSwitch::Proximal,
         Some("distal") => SegmentSwitch::Distal,
-        Some(other) => return Err(format!("segment `{other}`: expected proximal or distal")),
+        Some(other) => return Err(format!("segment `{}`: expected proximal or distal", quote(other, QUOTE_MAX_CHARS))),
     };
+    if line.hold_ms.is_some_and(|ms| ms > MAX_HOLD_MS) {
+        return Err(format!(
+            "hold_ms {}: allowed 0 … {MAX_HOLD_MS} (an hour)",
+            line.hold_ms.unwrap_or(0)
+        ));
+    }
     let mut buttons = 0;
     for b in &line.buttons {
         buttons |= match b.as_str() {
@@ -68,7 +77,8 @@ fn state_of(line: &Line) -> Result<JoystickState, String> {
             "clutch" => button::CLUTCH,
             other => {
                 return Err(format!(
-                    "button `{other}`: expected deadman, estop, mode, advance, retract or clutch"
+                    "button `{}`: expected deadman, estop, mode, advance, retract or clutch",
+                    quote(other, QUOTE_MAX_CHARS)
                 ));
             }
         };
@@ -101,15 +111,17 @@ pub fn run(args: JoystickArgs) -> ExitCode {
     std::thread::Builder::new()
         .name("joystick-stdin".into())
         .spawn(move || {
-            for (n, line) in std::io::stdin().lock().lines().enumerate() {
-                let Ok(text) = line else { break };
-                if text.trim().is_empty() {
-                    continue;
-                }
-                let parsed = serde_json::from_str::<Line>(&text)
-                    .map_err(|e| e.to_string())
-                    .and_then(|l| state_of(&l).map(|s| (s, l.hold_ms)))
-                    .map_err(|e| format!("line {}: {e}", n + 1));
+            let mut n = 0;
+            for line in lines(std::io::stdin().lock()) {
+                n += 1;
+                let parsed = match line {
+                    Err(e) => Err(e.to_string()),
+                    Ok(text) if text.trim().is_empty() => continue,
+                    Ok(text) => serde_json::from_str::<Line>(&text)
+                        .map_err(|e| e.to_string())
+                        .and_then(|l| state_of(&l).map(|s| (s, l.hold_ms)))
+                        .map_err(|e| format!("line {n}: {e}")),
+                };
                 if tx.send(parsed).is_err() {
                     break;
                 }
@@ -120,7 +132,7 @@ pub fn run(args: JoystickArgs) -> ExitCode {
     // The counter starts at the wall clock in microseconds, so it keeps
     // growing across restarts of the joystick (replay protection).
     let mut counter = SystemTime::now().duration_since(UNIX_EPOCH).map_or(1, |d| d.as_micros() as u64);
-    let period = Duration::from_secs_f64(1.0 / f64::from(args.rate_hz.clamp(1, 1000)));
+    let period = Duration::from_micros(1_000_000 / args.rate_hz.clamp(1, 1000));
     let mut current: Option<JoystickState> = None;
     let mut hold_until: Option<Instant> = None;
     let mut exit = ExitCode::SUCCESS;

@@ -6,11 +6,12 @@
 //! document. Exit status: 0 all good, 1 if any line was in error (or stdout
 //! went away), 2 for a bad robot description or bad arguments.
 
+use crate::limits;
 use clap::{Args, Subcommand, ValueEnum};
 use dissector_core::paths;
 use dissector_core::workspace::{WorkspaceOptions, workspace_report};
-use dissector_core::{IkSolver, IkStatus, IkTarget, Joints, Robot};
-use nalgebra::{Point3, Unit, Vector3};
+use dissector_core::{INPUT_LIMIT, IkSolver, IkStatus, IkTarget, Joints, Robot, unit_direction};
+use nalgebra::Point3;
 use serde::Deserialize;
 use serde_json::{Value, json};
 use std::io::{BufRead, Write};
@@ -46,7 +47,7 @@ enum KinCommand {
         #[arg(long, default_value_t = WorkspaceOptions::default().samples_per_axis)]
         samples: usize,
         /// Cell size of the (r, z) raster, mm.
-        #[arg(long, default_value_t = WorkspaceOptions::default().cell_mm)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = WorkspaceOptions::default().cell_mm)]
         cell_mm: f64,
     },
     /// Follow a path point after point with warm starts; report the errors.
@@ -130,7 +131,7 @@ pub fn load_robot(path: Option<&PathBuf>) -> Result<Robot, String> {
     let Some(path) = path else {
         return Ok(Robot::default());
     };
-    let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read robot description {}: {e}", path.display()))?;
+    let text = limits::read_text(path, limits::ROBOT).map_err(|e| e.to_string())?;
     Robot::from_toml_str(&text).map_err(|e| format!("robot description {}: {e}", path.display()))
 }
 
@@ -145,8 +146,9 @@ fn print_doc(doc: &Value) -> ExitCode {
 /// Answers every line of `input` with one line of `output`.
 fn lines(input: impl BufRead, mut output: impl Write, mut answer: impl FnMut(&str) -> Result<Value, String>) -> ExitCode {
     let mut any_error = false;
-    for (k, line) in input.lines().enumerate() {
-        let number = k + 1;
+    let mut number = 0;
+    for line in limits::lines(input) {
+        number += 1;
         let reply = match line {
             Ok(text) => answer(&text).unwrap_or_else(|e| {
                 any_error = true;
@@ -154,7 +156,8 @@ fn lines(input: impl BufRead, mut output: impl Write, mut answer: impl FnMut(&st
             }),
             Err(e) => {
                 any_error = true;
-                json!({ "error": format!("unreadable line: {e}"), "line": number })
+                number = e.line();
+                json!({ "error": e.to_string(), "line": number })
             }
         };
         // Flush per line: a script may write a line and wait for its answer.
@@ -182,21 +185,47 @@ fn parse<T: for<'de> Deserialize<'de>>(line: &str) -> Result<T, String> {
     serde_json::from_str(line).map_err(|e| json_error(&e))
 }
 
-fn finite3(field: &str, v: &[f64; 3]) -> Result<(), String> {
-    match v.iter().position(|x| !x.is_finite()) {
+fn finite3(field: &str, v: &[f64; 3], limit: f64) -> Result<(), String> {
+    match v.iter().position(|x| !(x.is_finite() && x.abs() <= limit)) {
+        Some(i) if v[i].is_finite() => Err(format!(
+            "field `{field}`: component {i} is {}, outside ±{}",
+            limits::number(v[i]),
+            limits::number(limit)
+        )),
         Some(i) => Err(format!("field `{field}`: component {i} is not a finite number")),
         None => Ok(()),
     }
 }
 
-fn fk_line(robot: &Robot, line: &str) -> Result<Value, String> {
+fn joints_error(prefix: &str, joints: &Joints) -> Option<String> {
+    joints.first_outside_input_limit().map(|(name, v)| {
+        if v.is_finite() {
+            format!(
+                "field `{prefix}{name}`: {} is outside ±{INPUT_LIMIT} (mm or rad)",
+                limits::number(v)
+            )
+        } else {
+            format!("field `{prefix}{name}`: not a finite number")
+        }
+    })
+}
+
+/// One line of `kin fk`: its answer, or why there is none.
+///
+/// # Errors
+/// Not the joints JSON, a joint not finite or beyond ±[`INPUT_LIMIT`], or a
+/// model that gives no finite pose for them.
+pub fn fk_line(robot: &Robot, line: &str) -> Result<Value, String> {
     let joints: Joints = parse(line)?;
-    if let Some(name) = joints.first_non_finite() {
-        return Err(format!("field `{name}`: not a finite number"));
+    if let Some(e) = joints_error("", &joints) {
+        return Err(e);
     }
     let f = robot.forward(&joints);
     let p = f.tip_in_base();
     let z = f.tip_z_in_base();
+    if !(p.iter().chain(z.iter()).all(|x| x.is_finite()) && f.theta_p_rad.is_finite() && f.theta_d_rad.is_finite()) {
+        return Err("the model gives no finite pose for these joints".to_owned());
+    }
     let v = f.joints.to_vector();
     let in_range = robot.joints.as_array().iter().enumerate().all(|(i, r)| r.contains(v[i]));
     let jac = robot.jacobian(&f.joints);
@@ -233,13 +262,12 @@ fn status_name(s: IkStatus) -> &'static str {
 }
 
 fn target_of(line: &IkLine) -> Result<IkTarget, String> {
-    finite3("p", &line.p)?;
+    finite3("p", &line.p, INPUT_LIMIT)?;
     let z_in_base = match line.z {
         None => None,
         Some(z) => {
-            finite3("z", &z)?;
-            let v = Vector3::from(z);
-            Some(Unit::try_new(v, 1e-12).ok_or_else(|| "field `z`: zero-length direction".to_owned())?)
+            finite3("z", &z, f64::MAX)?;
+            Some(unit_direction(z).ok_or_else(|| "field `z`: zero-length direction".to_owned())?)
         }
     };
     Ok(IkTarget {
@@ -248,11 +276,16 @@ fn target_of(line: &IkLine) -> Result<IkTarget, String> {
     })
 }
 
-fn ik_line(solver: &IkSolver, previous: &mut Option<Joints>, line: &str) -> Result<Value, String> {
+/// One line of `kin ik`: its answer, or why there is none.
+///
+/// # Errors
+/// Not the target JSON, a coordinate not finite or beyond ±[`INPUT_LIMIT`]
+/// mm, a zero direction, or a seed as [`fk_line`] refuses joints.
+pub fn ik_line(solver: &IkSolver, previous: &mut Option<Joints>, line: &str) -> Result<Value, String> {
     let input: IkLine = parse(line)?;
     let target = target_of(&input)?;
-    if let Some(name) = input.seed.as_ref().and_then(Joints::first_non_finite) {
-        return Err(format!("field `seed.{name}`: not a finite number"));
+    if let Some(e) = input.seed.as_ref().and_then(|s| joints_error("seed.", s)) {
+        return Err(e);
     }
     let seed = input.seed.or(*previous);
     let start = Instant::now();

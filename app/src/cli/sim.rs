@@ -12,7 +12,6 @@ use dissector_device::server::{SerialUnitPort, UdpUnitPort, UnitPort, serve};
 use dissector_device::sim::{PowerOn, SimConfig, SimUnit};
 use serde_json::json;
 use std::hash::{BuildHasher, Hasher};
-use std::io::BufRead;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -86,18 +85,16 @@ fn fresh_boot_id() -> u32 {
 fn stdin_lines() -> Receiver<String> {
     let (tx, rx) = std::sync::mpsc::channel();
     let _ = std::thread::Builder::new().name("sim stdin".into()).spawn(move || {
-        let stdin = std::io::stdin();
-        let mut line = String::new();
-        loop {
-            line.clear();
-            let mut limited = std::io::Read::take(stdin.lock(), 1024);
-            match limited.read_line(&mut line) {
-                Ok(0) | Err(_) => return,
-                Ok(_) => {
-                    if tx.send(line.trim().to_owned()).is_err() {
-                        return;
-                    }
+        for line in crate::limits::lines_of_at_most(std::io::stdin().lock(), 1024) {
+            let line = match line {
+                Ok(l) => l.trim().to_owned(),
+                Err(e) => {
+                    eprintln!("dissector-console sim: stdin {e}");
+                    continue; // a line that ends the input ends the loop
                 }
+            };
+            if tx.send(line).is_err() {
+                return;
             }
         }
     });
@@ -114,7 +111,12 @@ fn command(unit: &mut SimUnit, line: &str) -> String {
                 "near" => PowerOn::NearZero,
                 "random" => PowerOn::Random,
                 "as-left" => PowerOn::AsLeft,
-                other => return format!("power-cycle {other:?}: zero, near, random or as-left"),
+                other => {
+                    return format!(
+                        "power-cycle {:?}: zero, near, random or as-left",
+                        crate::limits::quote(other, crate::limits::QUOTE_MAX_CHARS)
+                    );
+                }
             };
             let seed = rest
                 .get(1)

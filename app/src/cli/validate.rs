@@ -21,7 +21,7 @@ pub struct ValidateArgs {
     #[arg(long, value_name = "CSV")]
     tracker: PathBuf,
     /// Largest clock offset between tracker and console searched, seconds.
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 5.0, value_parser = crate::limits::finite_in(0.0, 3600.0, " s"))]
     max_offset_s: f64,
     /// Also write every paired sample (time, model tip, tracker tip, error).
     #[arg(long, value_name = "CSV")]
@@ -38,8 +38,8 @@ pub fn run(args: ValidateArgs) -> ExitCode {
         }
     };
     let name = args.tracker.display().to_string();
-    let parsed = std::fs::read_to_string(&args.tracker)
-        .map_err(|e| format!("cannot read {name}: {e}"))
+    let parsed = crate::limits::read_text(&args.tracker, crate::limits::TRACKER)
+        .map_err(|e| e.to_string())
         .and_then(|t| parse_tracker(&name, &t));
     let (tracker, skipped) = match parsed {
         Ok(t) => t,

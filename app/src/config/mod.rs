@@ -335,7 +335,7 @@ impl DeviceConfig {
     /// # Errors
     /// A sentence naming the file, the field, the value and what is allowed.
     pub fn from_toml_str(file: &str, text: &str) -> Result<Self, String> {
-        let raw: Raw = toml::from_str(text).map_err(|e| format!("{file}: {e}"))?;
+        let raw: Raw = toml::from_str(text).map_err(|e| format!("{file}: {}", dissector_core::calibration::toml_error(text, &e)))?;
         let d = &raw.device;
         let transport = match d.transport.as_str() {
             "sim" => Transport::Sim(sim_settings(file, raw.sim.as_ref())?),
@@ -444,7 +444,7 @@ impl DeviceConfig {
     /// The file cannot be read, or [`DeviceConfig::from_toml_str`]'s errors.
     pub fn load(path: &Path) -> Result<Self, String> {
         let name = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read device configuration {name}: {e}"))?;
+        let text = crate::limits::read_text(path, crate::limits::CONFIG).map_err(|e| e.to_string())?;
         Self::from_toml_str(&name, &text)
     }
 }

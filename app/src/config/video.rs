@@ -169,7 +169,8 @@ pub(super) fn video(file: &str, raw: Option<RawVideo>) -> Result<VideoConfig, St
         v.snapshot_dir = d.into();
     }
     if let Some(p) = r.phantom {
-        let text = std::fs::read_to_string(&p).map_err(|e| format!("{file}: `video.phantom`: cannot read {p}: {e}"))?;
+        let text = crate::limits::read_text(std::path::Path::new(&p), crate::limits::PHANTOM)
+            .map_err(|e| format!("{file}: `video.phantom`: {e}"))?;
         v.phantom = dissector_core::phantom::Phantom::from_toml_str(&text).map_err(|e| format!("{p}: {e}"))?;
     }
     if let Some(s) = r.simulated {

@@ -8,13 +8,9 @@ use crate::config::JoystickConfig;
 use crate::control::contract::{InputPoller, InputSample, InputSource, SegmentSel, Severity};
 use crate::input::thread::{BlockingInput, spawn_input_thread};
 use dissector_device::joystick::{JoystickReceiver, SegmentSwitch, button};
-use std::io::Read;
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
-
-/// The counter file's largest size (a number and a newline).
-const COUNTER_FILE_MAX: u64 = 64;
 
 /// The last counter taken, as the counter file keeps it (`None`: no file,
 /// a joystick never heard).
@@ -23,16 +19,11 @@ const COUNTER_FILE_MAX: u64 = 64;
 /// A file there that is not a counter, in words: refused rather than
 /// guessed (a wrong counter would take replayed packets).
 pub fn read_counter(path: &Path) -> Result<Option<u64>, String> {
-    let mut text = String::new();
-    match std::fs::File::open(path) {
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-        Err(e) => return Err(format!("cannot read the joystick's counter file {}: {e}", path.display())),
-        Ok(f) => {
-            f.take(COUNTER_FILE_MAX)
-                .read_to_string(&mut text)
-                .map_err(|e| format!("cannot read the joystick's counter file {}: {e}", path.display()))?;
-        }
-    }
+    let text = match crate::limits::read_text(path, crate::limits::COUNTER) {
+        Err(crate::limits::ReadError::Io { source, .. }) if source.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(e.to_string()),
+        Ok(t) => t,
+    };
     text.trim().parse().map(Some).map_err(|_| {
         format!(
             "{} is not a joystick counter (a whole number): refused; delete it only if the joystick was paired anew",

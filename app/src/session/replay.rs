@@ -40,8 +40,12 @@ pub struct Recording {
     pub unit_serial: Option<String>,
 }
 
+/// Joints of a recorded tick, if they are joints the model takes (a
+/// damaged or crafted file may hold any number).
 fn joints(v: &serde_json::Value) -> Option<Joints> {
-    serde_json::from_value(v.clone()).ok()
+    serde_json::from_value::<Joints>(v.clone())
+        .ok()
+        .filter(|j| j.first_outside_input_limit().is_none())
 }
 
 impl Recording {
@@ -77,7 +81,8 @@ impl Recording {
                         Some("Error") => Severity::Error,
                         _ => Severity::Info,
                     },
-                    text: v["text"].as_str().unwrap_or_default().to_owned(),
+                    // a log line of a crafted file is cut to what a screen shows
+                    text: crate::limits::quote(v["text"].as_str().unwrap_or_default(), 2000),
                 }),
                 _ => {}
             }

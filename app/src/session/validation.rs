@@ -47,13 +47,24 @@ pub fn model_track(path: &Path, robot: &Robot) -> Result<Vec<TimedPoint>, String
 /// # Errors
 /// No header with those columns, or no usable line.
 pub fn parse_tracker(name: &str, text: &str) -> Result<(Vec<TimedPoint>, usize), String> {
-    let mut lines = text.lines().filter(|l| !l.trim().is_empty());
-    let header: Vec<String> = lines
-        .next()
-        .ok_or_else(|| format!("{name}: empty"))?
-        .split(',')
-        .map(|c| c.trim().trim_matches('"').to_ascii_lowercase())
-        .collect();
+    use crate::limits::{LINE_MAX_BYTES, QUOTE_MAX_CHARS, quote, size_text};
+    // numbered lines, blank ones left out
+    let mut lines = text
+        .split('\n')
+        .enumerate()
+        .map(|(i, l)| (i + 1, l.strip_suffix('\r').unwrap_or(l)))
+        .filter(|(_, l)| !l.trim().is_empty());
+    let too_long = |n: usize| {
+        format!(
+            "{name}: line {n}: longer than {}, the limit for a line",
+            size_text(LINE_MAX_BYTES as u64)
+        )
+    };
+    let (n, head) = lines.next().ok_or_else(|| format!("{name}: empty"))?;
+    if head.len() > LINE_MAX_BYTES {
+        return Err(too_long(n));
+    }
+    let header: Vec<String> = head.split(',').map(|c| c.trim().trim_matches('"').to_ascii_lowercase()).collect();
     let col = |names: &[&str]| header.iter().position(|h| names.contains(&h.as_str()));
     let (Some(ti), Some(xi), Some(yi), Some(zi)) = (
         col(&["timestamp", "time", "t", "t_s"]),
@@ -62,32 +73,60 @@ pub fn parse_tracker(name: &str, text: &str) -> Result<(Vec<TimedPoint>, usize),
         col(&["z", "tz", "z_mm"]),
     ) else {
         return Err(format!(
-            "{name}: the header must name timestamp, x, y and z columns; it has {header:?}"
+            "{name}: the header must name timestamp, x, y and z columns; it is {:?}",
+            quote(head, QUOTE_MAX_CHARS)
         ));
     };
-    let mut out = Vec::new();
+    let mut out: Vec<TimedPoint> = Vec::new();
     let mut skipped = 0;
-    for line in lines {
-        let f: Vec<&str> = line.split(',').map(str::trim).collect();
-        let num = |i: usize| {
-            f.get(i)
-                .and_then(|s| s.trim_matches('"').parse::<f64>().ok())
-                .filter(|v| v.is_finite())
-        };
-        match (num(ti), num(xi), num(yi), num(zi)) {
-            (Some(t), Some(x), Some(y), Some(z)) => out.push(TimedPoint {
-                t_s: t,
-                p: Point3::new(x, y, z),
-            }),
-            _ => skipped += 1,
+    for (n, line) in lines {
+        if line.len() > LINE_MAX_BYTES {
+            return Err(too_long(n));
         }
+        let f: Vec<&str> = line.split(',').map(str::trim).collect();
+        let num = |i: usize| f.get(i).and_then(|s| s.trim_matches('"').parse::<f64>().ok());
+        // a row that is not numbers (a tracker's "MISSING") is skipped and
+        // counted; numbers beyond any tracker's reach are an error
+        let (Some(t), Some(x), Some(y), Some(z)) = (num(ti), num(xi), num(yi), num(zi)) else {
+            skipped += 1;
+            continue;
+        };
+        if !(t.is_finite() && t.abs() <= TRACKER_TIME_LIMIT_S) {
+            return Err(format!(
+                "{name}: line {n}: timestamp {} is not a time (allowed ±{TRACKER_TIME_LIMIT_S:e} s)",
+                crate::limits::number(t)
+            ));
+        }
+        for (axis, v) in [("x", x), ("y", y), ("z", z)] {
+            if !(v.is_finite() && v.abs() <= dissector_core::INPUT_LIMIT) {
+                return Err(format!(
+                    "{name}: line {n}: {axis} = {} mm is beyond any tracker's reach (allowed ±{} mm)",
+                    crate::limits::number(v),
+                    dissector_core::INPUT_LIMIT
+                ));
+            }
+        }
+        if let Some(last) = out.last()
+            && t <= last.t_s
+        {
+            return Err(format!(
+                "{name}: line {n}: timestamp {t} s is not after the previous sample's {} s (times must increase)",
+                last.t_s
+            ));
+        }
+        out.push(TimedPoint {
+            t_s: t,
+            p: Point3::new(x, y, z),
+        });
     }
-    out.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
     if out.is_empty() {
         return Err(format!("{name}: no usable sample"));
     }
     Ok((out, skipped))
 }
+
+/// The largest tracker time taken (s): Unix time until the year 2286.
+pub const TRACKER_TIME_LIMIT_S: f64 = 1.0e10;
 
 /// Every paired sample as CSV: time, model tip, tracker tip (base frame),
 /// error, bending plane (empty when straight).
@@ -134,7 +173,7 @@ pub fn report_json(v: &Validation) -> serde_json::Value {
 /// The file unreadable or unusable, or no validation possible; in words.
 pub fn validate_against_file(model: &[TimedPoint], tracker: &Path, max_offset_s: f64) -> Result<Validation, String> {
     let name = tracker.display().to_string();
-    let text = std::fs::read_to_string(tracker).map_err(|e| format!("cannot read {name}: {e}"))?;
+    let text = crate::limits::read_text(tracker, crate::limits::TRACKER).map_err(|e| e.to_string())?;
     let (samples, _) = parse_tracker(&name, &text)?;
     validate(model, &samples, max_offset_s.abs()).map_err(|e| format!("{name}: {e}"))
 }

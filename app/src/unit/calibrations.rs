@@ -59,7 +59,7 @@ impl CalibrationSource {
     #[must_use]
     pub fn stored_reference(&self, serial: &str) -> Option<Reference> {
         let CalibrationSource::Dir(dir) = self else { return None };
-        let text = std::fs::read_to_string(reference_path_for(dir, serial)).ok()?;
+        let text = crate::limits::read_text(&reference_path_for(dir, serial), crate::limits::REFERENCE).ok()?;
         toml::from_str(&text).ok()
     }
 
@@ -103,12 +103,11 @@ pub fn path_for(dir: &Path, serial: &str) -> PathBuf {
 /// Missing, unreadable, malformed, or another unit's; in words.
 pub fn load(path: &Path, serial: &str) -> Result<CalibrationFile, String> {
     let name = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| {
-        if e.kind() == std::io::ErrorKind::NotFound {
+    let text = crate::limits::read_text(path, crate::limits::CALIBRATION).map_err(|e| match e {
+        crate::limits::ReadError::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => {
             format!("{name} does not exist")
-        } else {
-            format!("cannot read {name}: {e}")
         }
+        e => e.to_string(),
     })?;
     let c = CalibrationFile::from_toml_str(&name, &text).map_err(|e| e.to_string())?;
     c.check_unit(&name, serial).map_err(|e| e.to_string())?;

@@ -30,7 +30,6 @@ struct Run {
     stdout: String,
     stderr: String,
     peak_mb: f64,
-    seconds: f64,
 }
 
 /// Where stdin comes from.
@@ -57,7 +56,8 @@ fn run(args: &[&str], input: Input<'_>) -> Run {
         Input::Bytes(_) => cmd.stdin(Stdio::piped()),
         Input::File(p) => cmd.stdin(std::fs::File::open(p).unwrap()),
     };
-    let start = Instant::now();
+    // reaped by wait4 below, which std's wait cannot replace (it gives no rusage)
+    #[allow(clippy::zombie_processes)]
     let mut child = cmd.spawn().unwrap();
     let pid = child.id() as libc::pid_t;
     if let Input::Bytes(b) = input {
@@ -105,14 +105,12 @@ fn run(args: &[&str], input: Input<'_>) -> Run {
     assert_eq!(r, pid, "wait4");
     done.store(true, std::sync::atomic::Ordering::SeqCst);
     let killed = watch.join().unwrap();
-    let seconds = start.elapsed().as_secs_f64();
     let code = libc::WIFEXITED(status).then(|| libc::WEXITSTATUS(status));
     let run = Run {
         code,
         stdout: String::from_utf8_lossy(&read_out.join().unwrap()).into_owned(),
         stderr: String::from_utf8_lossy(&read_err.join().unwrap()).into_owned(),
         peak_mb: usage.ru_maxrss as f64 / 1024.0,
-        seconds,
     };
     assert!(!killed, "{args:?}: still running after {DEADLINE:?} (a hang)");
     assert!(code.is_some(), "{args:?}: ended by a signal: {run:?}");

@@ -111,9 +111,8 @@ pub fn run(args: JoystickArgs) -> ExitCode {
     std::thread::Builder::new()
         .name("joystick-stdin".into())
         .spawn(move || {
-            let mut n = 0;
-            for line in lines(std::io::stdin().lock()) {
-                n += 1;
+            for (k, line) in lines(std::io::stdin().lock()).enumerate() {
+                let n = k + 1;
                 let parsed = match line {
                     Err(e) => Err(e.to_string()),
                     Ok(text) if text.trim().is_empty() => continue,

@@ -1,6 +1,6 @@
 # The two commands of the README. Each first checks for the system packages
 # the build needs and installs what is missing.
-.PHONY: run test bench deps rtcheck imports
+.PHONY: run test bench deps rtcheck imports fuzz
 
 deps:
 	@bash scripts/ensure-deps.sh
@@ -27,3 +27,11 @@ rtcheck:
 # (tests/architecture.rs: no circle, nothing imported upward).
 imports:
 	cargo test --locked -p dissector-console --test architecture -- --nocapture
+
+# The fuzz suite at length: FUZZ_CASES cases of each property (tests/fuzz.rs),
+# then the protocol decoder's million frames and the hostile inputs.
+FUZZ_CASES ?= 20000
+fuzz: deps
+	FUZZ_CASES=$(FUZZ_CASES) cargo test --release --locked -p dissector-console --test fuzz -- --nocapture
+	cargo test --release --locked -p dissector-device --test protocol_fuzz
+	cargo test --release --locked -p dissector-console --test hostile

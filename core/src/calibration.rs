@@ -284,8 +284,11 @@ impl CalibrationFile {
                 return Err(CalibrationError::Tampered {
                     file: file.to_owned(),
                     field: format!("motors[{k}] ({})", m.motor),
-                    value: m.values(),
-                    check: format!("motors[{k}].check (written {}, computed {computed})", m.check),
+                    value: crate::config::clip(&m.values(), 300),
+                    check: format!(
+                        "motors[{k}].check (written {}, computed {computed})",
+                        crate::config::clip(&m.check, 80)
+                    ),
                 });
             }
         }
@@ -296,9 +299,15 @@ impl CalibrationFile {
                 field: "the file's header, hall or verification values".into(),
                 value: format!(
                     "unit_serial {:?}, firmware {:?}, protocol_version {}, simulated {}",
-                    self.unit_serial, self.firmware, self.protocol_version, self.simulated
+                    crate::config::clip(&self.unit_serial, 80),
+                    crate::config::clip(&self.firmware, 80),
+                    self.protocol_version,
+                    self.simulated
                 ),
-                check: format!("checksum (written {}, computed {computed})", self.checksum),
+                check: format!(
+                    "checksum (written {}, computed {computed})",
+                    crate::config::clip(&self.checksum, 80)
+                ),
             });
         }
         Ok(())

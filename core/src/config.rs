@@ -40,9 +40,14 @@ pub(crate) fn shown(value: &str) -> String {
     if let Ok(v) = value.parse::<f64>() {
         return format!("{v:e}");
     }
-    match value.char_indices().nth(80) {
-        Some((at, _)) => format!("{}…", &value[..at]),
-        None => value.to_owned(),
+    clip(value, 80)
+}
+
+/// At most `max` characters of `text`, cut on a character boundary.
+pub(crate) fn clip(text: &str, max: usize) -> String {
+    match text.char_indices().nth(max) {
+        Some((at, _)) => format!("{}…", &text[..at]),
+        None => text.to_owned(),
     }
 }
 

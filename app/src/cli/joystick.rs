@@ -117,7 +117,7 @@ pub fn run(args: JoystickArgs) -> ExitCode {
                     Err(e) => Err(e.to_string()),
                     Ok(text) if text.trim().is_empty() => continue,
                     Ok(text) => serde_json::from_str::<Line>(&text)
-                        .map_err(|e| e.to_string())
+                        .map_err(|e| quote(&e.to_string(), 200))
                         .and_then(|l| state_of(&l).map(|s| (s, l.hold_ms)))
                         .map_err(|e| format!("line {n}: {e}")),
                 };

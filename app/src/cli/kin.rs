@@ -173,6 +173,8 @@ fn lines(input: impl BufRead, mut output: impl Write, mut answer: impl FnMut(&st
 fn json_error(e: &serde_json::Error) -> String {
     let text = e.to_string();
     let base = text.rsplit_once(" at line ").map_or(text.as_str(), |(head, _)| head);
+    // the message may quote a field name of the line: at most 200 characters of it
+    let base = &limits::quote(base, 200);
     match e.classify() {
         serde_json::error::Category::Syntax | serde_json::error::Category::Eof => {
             format!("not JSON: {base} (column {})", e.column())

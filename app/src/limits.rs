@@ -14,6 +14,10 @@
 //! - A third-party reader that may panic on crafted bytes runs inside
 //!   [`without_panic`], which turns the panic into an error, said once.
 
+// A parser of outside input: no unwrap, no unchecked index (a crafted
+// input must give an error, never a panic).
+#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::indexing_slicing))]
+
 use std::io::{BufRead, Read};
 use std::path::Path;
 
@@ -293,7 +297,7 @@ impl<R: BufRead> Iterator for Lines<R> {
             };
             let room = (self.max + 2).saturating_sub(buf.len()); // the line and "\r\n"
             let truncated = take > room;
-            buf.extend_from_slice(&chunk[..take.min(room)]);
+            buf.extend_from_slice(chunk.get(..take.min(room)).unwrap_or_default());
             self.input.consume(take);
             if found && !truncated {
                 break;

@@ -320,6 +320,7 @@ impl CalibrationFile {
     /// Not TOML of this shape (the error names the line, column and field),
     /// another format version, a value out of its range, or a value that
     /// does not match its check; each error names the field and the value.
+    #[cfg_attr(not(test), deny(clippy::unwrap_used, clippy::indexing_slicing))] // outside input
     pub fn from_toml_str(file: &str, text: &str) -> Result<Self, CalibrationError> {
         let c: Self = toml::from_str(text).map_err(|e| CalibrationError::Parse {
             file: file.to_owned(),
@@ -344,6 +345,7 @@ impl CalibrationFile {
     ///
     /// # Errors
     /// The first field that is not.
+    #[cfg_attr(not(test), deny(clippy::unwrap_used, clippy::indexing_slicing))] // outside input
     pub fn validate(&self, file: &str) -> Result<(), CalibrationError> {
         let bad = |field: String, value: String, allowed: &str| CalibrationError::Invalid {
             file: file.to_owned(),
@@ -554,6 +556,7 @@ pub fn angle_between(a: f64, b: f64) -> f64 {
 /// parser's span) and what; the offending text is not repeated (a line may
 /// be megabytes long).
 #[must_use]
+#[cfg_attr(not(test), deny(clippy::unwrap_used, clippy::indexing_slicing))] // outside input
 pub fn toml_error(text: &str, e: &toml::de::Error) -> String {
     // the parser's message may quote a value of the file: at most 200 characters of it
     let message = e.message();
@@ -567,7 +570,7 @@ pub fn toml_error(text: &str, e: &toml::de::Error) -> String {
             let line = before.iter().filter(|&&b| b == b'\n').count() + 1;
             // characters, not bytes, from the line's start
             let start = before.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
-            let col = String::from_utf8_lossy(&before[start..]).chars().count() + 1;
+            let col = String::from_utf8_lossy(before.get(start..).unwrap_or_default()).chars().count() + 1;
             format!("line {line}, column {col}: {message}")
         }
         None => message,
@@ -616,14 +619,16 @@ pub enum PeakError {
 /// # Errors
 /// Too few samples, a flat signal, a peak at the sweep's end, or no peak
 /// shape.
+#[cfg_attr(not(test), deny(clippy::unwrap_used, clippy::indexing_slicing))] // outside input
 pub fn fit_peak(samples: &[(f64, f64)], min_amplitude: f64) -> Result<Peak, PeakError> {
     if samples.len() < 20 {
         return Err(PeakError::TooFew(samples.len()));
     }
     let mut values: Vec<f64> = samples.iter().map(|s| s.1).collect();
     values.sort_by(f64::total_cmp);
-    let background = values[values.len() / 2];
-    let (lo, hi) = (values[0], values[values.len() - 1]);
+    let (Some(&background), Some(&lo), Some(&hi)) = (values.get(values.len() / 2), values.first(), values.last()) else {
+        return Err(PeakError::TooFew(samples.len()));
+    };
     let amplitude = hi - background;
     if amplitude < min_amplitude {
         return Err(PeakError::Flat {
@@ -658,10 +663,10 @@ pub fn fit_peak(samples: &[(f64, f64)], min_amplitude: f64) -> Result<Peak, Peak
         aty += row * *y;
     }
     let abc = ata.lu().solve(&aty).ok_or(PeakError::NotAPeak)?;
-    if abc[0] >= 0.0 {
+    if abc.x >= 0.0 {
         return Err(PeakError::NotAPeak);
     }
-    let u = -abc[1] / (2.0 * abc[0]);
+    let u = -abc.y / (2.0 * abc.x);
     if u.abs() > 1.5 {
         return Err(PeakError::NotAPeak);
     }

@@ -5,6 +5,10 @@
 //! adds the file's name. Every validation error names the field, the value
 //! and the allowed range.
 
+// A parser of outside input: no unwrap, no unchecked index (a crafted
+// input must give an error, never a panic).
+#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::indexing_slicing))]
+
 use serde::Deserialize;
 use std::f64::consts::PI;
 use std::fmt;

@@ -154,6 +154,7 @@ impl Phantom {
     /// diameter out of range, a vessel of zero length, more than
     /// [`MAX_VESSELS`] vessels, a robot base (the origin) outside the lumen,
     /// a clot outside it.
+    #[cfg_attr(not(test), deny(clippy::unwrap_used, clippy::indexing_slicing))] // outside input
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
         let raw: RawPhantom = toml::from_str(text).map_err(|e| ConfigError::Parse(crate::calibration::toml_error(text, &e)))?;
         if raw.version != 1 {

@@ -8,6 +8,10 @@
 //! means "no input": the deadman is released. `docs/protocol.md` §7 gives
 //! the bytes.
 
+// A parser of outside input: no unwrap, no unchecked index (a crafted
+// input must give an error, never a panic).
+#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::indexing_slicing))]
+
 use hmac::{Hmac, KeyInit, Mac};
 use sha2::Sha256;
 use std::net::{SocketAddr, UdpSocket};
@@ -96,7 +100,9 @@ fn tag(key: &PairingKey, body: &[u8]) -> [u8; TAG_LEN] {
     mac.update(body);
     let full = mac.finalize().into_bytes();
     let mut t = [0u8; TAG_LEN];
-    t.copy_from_slice(&full[..TAG_LEN]);
+    for (d, s) in t.iter_mut().zip(full.iter()) {
+        *d = *s;
+    }
     t
 }
 
@@ -209,24 +215,24 @@ impl JoystickReceiver {
     }
 
     fn check(&self, p: &[u8]) -> Result<(u64, JoystickState), Rejected> {
-        if p.len() != PACKET_LEN {
-            return Err(Rejected::Length(p.len()));
-        }
+        // a fixed-size array from here: every index below is checked at compile time
+        let p: &[u8; PACKET_LEN] = p.try_into().map_err(|_| Rejected::Length(p.len()))?;
+        let (body, tag) = p.split_at(BODY_LEN);
         if p[0..2] != MAGIC {
             return Err(Rejected::Magic);
         }
         // authenticate before trusting any other field
         let mut mac = <HmacSha256 as KeyInit>::new_from_slice(&self.key.0).expect("HMAC takes any key length");
-        mac.update(&p[..BODY_LEN]);
-        mac.verify_truncated_left(&p[BODY_LEN..]).map_err(|_| Rejected::Tag)?;
+        mac.update(body);
+        mac.verify_truncated_left(tag).map_err(|_| Rejected::Tag)?;
         if p[2] != VERSION {
             return Err(Rejected::Version(p[2]));
         }
-        let device = u32::from_le_bytes(p[3..7].try_into().expect("4 bytes"));
+        let device = u32::from_le_bytes([p[3], p[4], p[5], p[6]]);
         if device != self.device_id {
             return Err(Rejected::Device(device));
         }
-        let counter = u64::from_le_bytes(p[7..15].try_into().expect("8 bytes"));
+        let counter = u64::from_le_bytes([p[7], p[8], p[9], p[10], p[11], p[12], p[13], p[14]]);
         if let Some(last) = self.last_counter
             && counter <= last
         {
@@ -286,7 +292,7 @@ impl JoystickLink {
     pub fn poll(&mut self, now_us: u64) -> Option<JoystickState> {
         let mut d = [0u8; 256];
         while let Ok((n, _)) = self.socket.recv_from(&mut d) {
-            let _ = self.receiver.accept(now_us, &d[..n]);
+            let _ = self.receiver.accept(now_us, d.get(..n).unwrap_or_default());
         }
         self.receiver.input(now_us)
     }

@@ -21,6 +21,10 @@
 //! (`cobs`, `crc`, `postcard`), so firmware can use the same ones or their C
 //! equivalents.
 
+// A parser of outside input: no unwrap, no unchecked index (a crafted
+// input must give an error, never a panic).
+#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::indexing_slicing))]
+
 use serde::{Deserialize, Serialize};
 
 /// Protocol version carried in every frame.
@@ -455,12 +459,16 @@ fn parse<M: Wire>(raw: &[u8]) -> Result<Frame<M>, FrameError> {
     if CRC.checksum(data).to_le_bytes() != crc {
         return Err(FrameError::Crc);
     }
-    if data[0] != PROTOCOL_VERSION {
-        return Err(FrameError::Version(data[0]));
+    // the header as a fixed-size array: its indices are checked at compile time
+    let Some((&h, body)) = data.split_first_chunk::<HEADER>() else {
+        return Err(FrameError::TooShort(raw.len()));
+    };
+    if h[0] != PROTOCOL_VERSION {
+        return Err(FrameError::Version(h[0]));
     }
-    let seq = u16::from_le_bytes([data[1], data[2]]);
-    let session = u32::from_le_bytes([data[3], data[4], data[5], data[6]]);
-    let message = M::decode_body(data[7], &data[HEADER..])?;
+    let seq = u16::from_le_bytes([h[1], h[2]]);
+    let session = u32::from_le_bytes([h[3], h[4], h[5], h[6]]);
+    let message = M::decode_body(h[7], body)?;
     Ok(Frame { seq, session, message })
 }
 

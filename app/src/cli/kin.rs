@@ -6,6 +6,10 @@
 //! document. Exit status: 0 all good, 1 if any line was in error (or stdout
 //! went away), 2 for a bad robot description or bad arguments.
 
+// A parser of outside input: no unwrap, no unchecked index (a crafted
+// input must give an error, never a panic).
+#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::indexing_slicing))]
+
 use crate::limits;
 use clap::{Args, Subcommand, ValueEnum};
 use dissector_core::paths;
@@ -188,13 +192,13 @@ fn parse<T: for<'de> Deserialize<'de>>(line: &str) -> Result<T, String> {
 }
 
 fn finite3(field: &str, v: &[f64; 3], limit: f64) -> Result<(), String> {
-    match v.iter().position(|x| !(x.is_finite() && x.abs() <= limit)) {
-        Some(i) if v[i].is_finite() => Err(format!(
+    match v.iter().enumerate().find(|(_, x)| !(x.is_finite() && x.abs() <= limit)) {
+        Some((i, x)) if x.is_finite() => Err(format!(
             "field `{field}`: component {i} is {}, outside ±{}",
-            limits::number(v[i]),
+            limits::number(*x),
             limits::number(limit)
         )),
-        Some(i) => Err(format!("field `{field}`: component {i} is not a finite number")),
+        Some((i, _)) => Err(format!("field `{field}`: component {i} is not a finite number")),
         None => Ok(()),
     }
 }
@@ -229,7 +233,7 @@ pub fn fk_line(robot: &Robot, line: &str) -> Result<Value, String> {
         return Err("the model gives no finite pose for these joints".to_owned());
     }
     let v = f.joints.to_vector();
-    let in_range = robot.joints.as_array().iter().enumerate().all(|(i, r)| r.contains(v[i]));
+    let in_range = robot.joints.as_array().iter().zip(v.iter()).all(|(r, x)| r.contains(*x));
     let jac = robot.jacobian(&f.joints);
     Ok(json!({
         "p": [p.x, p.y, p.z],

@@ -51,7 +51,7 @@ pub struct SimArgs {
     #[arg(long, value_enum)]
     power_on: Option<PowerOnArg>,
     /// Serial number the unit reports.
-    #[arg(long, default_value = "SIM-0001")]
+    #[arg(long, default_value = "SIM-0001", value_parser = unit_serial)]
     unit_serial: String,
     /// Pose as hardware: the HelloReply says it is not simulated.
     #[arg(long)]
@@ -79,6 +79,18 @@ fn fresh_boot_id() -> u32 {
             .map_or(0, |d| d.as_nanos()),
     );
     (h.finish() as u32).max(1)
+}
+
+/// A serial number the protocol carries: 1 to 32 bytes of printable ASCII.
+fn unit_serial(text: &str) -> Result<String, String> {
+    let max = dissector_device::protocol::MAX_SERIAL_BYTES;
+    if text.is_empty() || text.len() > max || !text.chars().all(|c| c.is_ascii_graphic()) {
+        return Err(format!(
+            "{:?}: a unit serial is 1 to {max} printable ASCII characters (no spaces)",
+            crate::limits::quote(text, crate::limits::QUOTE_MAX_CHARS)
+        ));
+    }
+    Ok(text.to_owned())
 }
 
 /// Lines of stdin, read on their own thread (bounded: a command is short).

@@ -56,9 +56,10 @@ pub fn run(args: ValidateArgs) -> ExitCode {
         }
     };
     if let Some(out) = &args.csv_out
-        && let Err(e) = std::fs::write(out, pairs_csv(&v))
+        && let Err(e) = crate::limits::writable_as_file(out, "--csv-out")
+            .and_then(|()| std::fs::write(out, pairs_csv(&v)).map_err(|e| format!("cannot write {}: {e}", out.display())))
     {
-        eprintln!("dissector-console validate: cannot write {}: {e}", out.display());
+        eprintln!("dissector-console validate: {e}");
         return ExitCode::from(2);
     }
     let mut report = report_json(&v);

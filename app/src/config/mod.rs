@@ -44,6 +44,10 @@
 //! light_falloff_mm = 12
 //! ```
 
+// A parser of outside input: no unwrap, no unchecked index (a crafted
+// input must give an error, never a panic).
+#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::indexing_slicing))]
+
 pub mod fields;
 pub mod video;
 

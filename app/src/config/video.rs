@@ -1,6 +1,10 @@
 //! The `[video]` section: where the endoscope image comes from, how it is
 //! turned and zoomed, and the simulated endoscope's optics.
 
+// A parser of outside input: no unwrap, no unchecked index (a crafted
+// input must give an error, never a panic).
+#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::indexing_slicing))]
+
 use crate::config::fields::field;
 use serde::Deserialize;
 

@@ -37,6 +37,7 @@ pub fn read_counter(path: &Path) -> Result<Option<u64>, String> {
 /// restart, and a rename a crashed process left is visible to the next one;
 /// a flush per packet would cost the joystick thread milliseconds at 100 Hz.
 fn write_counter(path: &Path, counter: u64) -> Result<(), String> {
+    crate::limits::writable_as_file(path, "the joystick's counter file")?;
     let tmp = path.with_extension("counter.tmp");
     std::fs::write(&tmp, format!("{counter}\n"))
         .and_then(|()| std::fs::rename(&tmp, path))

@@ -1,6 +1,10 @@
 //! Reading a console recording back: every message of its MCAP file, in
 //! file order, also from a recording cut short by a kill.
 
+// A parser of outside input: no unwrap, no unchecked index (a crafted
+// input must give an error, never a panic).
+#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::indexing_slicing))]
+
 use crate::limits;
 use std::path::Path;
 

@@ -257,6 +257,11 @@ impl Recorder {
                 why: format!("only {} MB free on its disk", free >> 20),
             });
         }
+        // a FIFO or a device would block or swallow the session
+        crate::limits::writable_as_file(path, "the recording").map_err(|why| RecordError::Write {
+            path: path.display().to_string(),
+            why,
+        })?;
         let file = std::fs::File::create(path).map_err(|e| RecordError::Create {
             path: path.display().to_string(),
             source: e,

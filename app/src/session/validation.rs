@@ -3,6 +3,10 @@
 //! the report as JSON and every pair as CSV. Used by `validate` and by the
 //! replay screen's validation panel.
 
+// A parser of outside input: no unwrap, no unchecked index (a crafted
+// input must give an error, never a panic).
+#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::indexing_slicing))]
+
 use dissector_core::Robot;
 use dissector_core::validation::{TimedPoint, Validation, bending_plane_deg, validate};
 use nalgebra::Point3;
@@ -21,12 +25,13 @@ pub fn model_track(path: &Path, robot: &Robot) -> Result<Vec<TimedPoint>, String
         if topic != "/control/tick" {
             continue;
         }
-        let j = if v["measured"].is_object() {
-            &v["measured"]
-        } else {
-            &v["commanded"]
+        let Some(j) = v.get("measured").filter(|m| m.is_object()).or_else(|| v.get("commanded")) else {
+            continue;
         };
-        if let Ok(j) = serde_json::from_value::<dissector_core::Joints>(j.clone()) {
+        // joints the model takes (a crafted file may hold any number)
+        if let Ok(j) = serde_json::from_value::<dissector_core::Joints>(j.clone())
+            && j.first_outside_input_limit().is_none()
+        {
             out.push(TimedPoint {
                 t_s: log_time as f64 * 1e-9,
                 p: robot.forward(&j).tip_in_base(),

@@ -168,9 +168,9 @@ impl ValidationPanel {
                 .map_or_else(|| "tracker".into(), |s| s.to_string_lossy().to_string());
             let out = src.with_file_name(format!("{stem}-pairs.csv"));
             self.export = Some(
-                std::fs::write(&out, pairs_csv(v))
-                    .map(|()| out.clone())
-                    .map_err(|e| format!("Cannot write {}: {e}", out.display())),
+                crate::limits::writable_as_file(&out, "The export")
+                    .and_then(|()| std::fs::write(&out, pairs_csv(v)).map_err(|e| format!("Cannot write {}: {e}", out.display())))
+                    .map(|()| out.clone()),
             );
         }
     }

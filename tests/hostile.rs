@@ -313,7 +313,7 @@ fn the_workspace_refuses_work_beyond_its_budget_naming_the_value_given() {
     refused(
         &["kin", "workspace", "--samples", "512"],
         Input::Nothing,
-        &["512", "allowed 2 ... 32"],
+        &["512", "allowed 2 ... 20"],
     );
     let r = refused(&["kin", "workspace", "--cell-mm", "0.01"], Input::Nothing, &["cell_mm = 0.01 "]);
     assert!(!r.stderr.contains("cell_mm = 0.005"), "{}", r.stderr);

@@ -65,12 +65,13 @@ pub enum WorkspaceError {
     Cell { given: f64, smallest: f64, why: String },
 }
 
-/// The most tip evaluations one pass may make: the free-distal grid takes
-/// `samples^4` (and fills about 12 triangles per sample), so 64 samples a
-/// pass; a report refines to twice its samples, so it takes at most 32.
-pub const MAX_EVALUATIONS: u64 = 1 << 24;
+/// The most samples per axis of one pass: the free-distal grid keeps
+/// `samples^4` tips (16 bytes each: 41 MB at 40) and fills about 12
+/// triangles per tip (about 40 s on one core of this machine at 40). A
+/// report refines to twice its samples, so it takes at most 20.
+pub const MAX_PASS_SAMPLES: usize = 40;
 /// The most cells of one pass's `(r, z)` raster (a byte each).
-pub const MAX_CELLS: u64 = 64 << 20;
+pub const MAX_CELLS: u64 = 32 << 20;
 
 /// The `(r, z)` raster's half-extent for `robot`, mm.
 fn reach_mm(robot: &Robot) -> f64 {
@@ -97,16 +98,16 @@ fn cells(robot: &Robot, cell: f64) -> f64 {
 /// [`WorkspaceError::Samples`] or [`WorkspaceError::Cell`].
 pub fn check_options(robot: &Robot, opts: &WorkspaceOptions, refined: bool) -> Result<(), WorkspaceError> {
     let factor = if refined { 2 } else { 1 };
-    let largest = 64 / factor;
+    let largest = MAX_PASS_SAMPLES / factor;
     let n = opts.samples_per_axis;
     if !(2..=largest).contains(&n) {
         return Err(WorkspaceError::Samples {
             given: n,
             largest,
             why: if refined {
-                " (the refined pass doubles them; 64^4 tip evaluations is the budget)"
+                " (the refined pass doubles them; 40 a pass is the budget)"
             } else {
-                " (64^4 tip evaluations is the budget)"
+                " (40 a pass is the budget)"
             },
         });
     }
@@ -573,10 +574,10 @@ mod tests {
             cell_mm,
         };
         let e = workspace_report(&r, &opts(512, 0.2)).unwrap_err().to_string();
-        assert!(e.starts_with("samples_per_axis = 512 is out of range: allowed 2 ... 32"), "{e}");
-        assert!(check_options(&r, &opts(32, 0.2), true).is_ok());
-        assert!(check_options(&r, &opts(33, 0.2), true).is_err());
-        assert!(check_options(&r, &opts(64, 0.2), false).is_ok());
+        assert!(e.starts_with("samples_per_axis = 512 is out of range: allowed 2 ... 20"), "{e}");
+        assert!(check_options(&r, &opts(20, 0.2), true).is_ok());
+        assert!(check_options(&r, &opts(21, 0.2), true).is_err());
+        assert!(check_options(&r, &opts(40, 0.2), false).is_ok());
         // the person's cell is named, not the refined pass's half of it
         let e = workspace_report(&r, &opts(16, 0.01)).unwrap_err().to_string();
         assert!(e.starts_with("cell_mm = 0.01 is out of range: allowed 0.0"), "{e}");

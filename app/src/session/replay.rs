@@ -87,6 +87,7 @@ impl Recording {
                 _ => {}
             }
         }
+        rec.log.sort_by_key(|l| l.t_us);
         if rec.ticks.is_empty() {
             return Err(format!("{}: no control ticks to replay", path.display()));
         }
@@ -134,7 +135,14 @@ impl Recording {
             .into_iter()
             .rev()
             .collect();
-        let log: Vec<LogLine> = self.log.iter().filter(|l| l.t_us <= t_us).cloned().collect();
+        // the last lines up to now, as many as the live console's log keeps
+        // (a crafted recording may hold millions)
+        let upto = self.log.partition_point(|l| l.t_us <= t_us);
+        let log: Vec<LogLine> = self
+            .log
+            .get(upto.saturating_sub(REPLAY_LOG_LINES)..upto)
+            .unwrap_or_default()
+            .to_vec();
         Snapshot {
             t_us,
             mode: tick.mode,
@@ -174,6 +182,9 @@ impl Recording {
         }
     }
 }
+
+/// Log lines a replayed snapshot carries, as the live console's journal.
+const REPLAY_LOG_LINES: usize = 200;
 
 struct State {
     position_us: u64,

@@ -360,10 +360,14 @@ proptest! {
                 Ok(v) => {
                     // every number of an answer is finite (JSON has no NaN:
                     // a non-finite one would print as null); only the
-                    // condition number may be null, at a rank loss
+                    // condition number may be null, at a rank loss, and the
+                    // direction error when no direction was asked for
                     let mut doc = v.clone();
                     if let Some(j) = doc.get_mut("jacobian") {
                         j["condition"] = serde_json::json!(0);
+                    }
+                    if doc.get("z_err").is_some_and(serde_json::Value::is_null) && !text.contains("\"z\"") {
+                        doc["z_err"] = serde_json::json!(0);
                     }
                     assert!(!doc.to_string().contains("null"), "{v}");
                 }

@@ -296,7 +296,7 @@ proptest! {
                     assert!(w[1].t_s > w[0].t_s, "times increase");
                 }
                 for s in &samples {
-                    assert!(s.t_s.is_finite() && s.p.iter().all(|v| v.is_finite() && v.abs() <= dissector_core::INPUT_LIMIT));
+                    assert!(s.t_s.is_finite() && s.p.iter().all(|v| v.is_finite() && v.abs() <= dissector_console::session::validation::TRACKER_COORD_LIMIT_MM));
                 }
             }
             Err(e) => clear(&e),

@@ -466,6 +466,7 @@ fn tracker_files_that_cannot_be_right_are_refused_naming_the_line() {
     }
     for (what, text, says) in [
         ("huge coordinate", rows.replacen("0,0,40", "1e308,0,40", 1), "line 2"),
+        ("beyond reach", rows.replacen("0,0,40", "2e7,0,40", 1), "line 2"),
         (
             "one timestamp",
             {

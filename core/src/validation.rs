@@ -22,6 +22,79 @@ pub enum ValidationError {
     TooFew(usize),
     #[error("the paired points do not span three dimensions (the motion is too small or on a line)")]
     Degenerate,
+    #[error(
+        "the tracker and the session overlap too little to find the clock offset: at best {tracker_pct:.0} % of the tracker's samples and {model_pct:.0} % of the session; at least {MIN_TRACKER_SHARE_PCT:.0} % and {MIN_MODEL_SHARE_PCT:.0} % are needed"
+    )]
+    Overlap { tracker_pct: f64, model_pct: f64 },
+    #[error(
+        "the clock offset is ambiguous: the residual is as low at {second_s:+.3} s ({second_mm:.3} mm) as at {best_s:+.3} s ({best_mm:.3} mm); give a smaller --max-offset-s around the right one"
+    )]
+    Ambiguous {
+        best_s: f64,
+        best_mm: f64,
+        second_s: f64,
+        second_mm: f64,
+    },
+    #[error("the times do not increase at tracker sample {0}")]
+    Unordered(usize),
+}
+
+/// The least share of the tracker's samples, percent, that the chosen
+/// offset must pair with the session.
+pub const MIN_TRACKER_SHARE_PCT: f64 = 50.0;
+/// The least share of the session's span, percent, that those pairs must
+/// cover: a tracker over a small part of a session can fit it at many
+/// offsets.
+pub const MIN_MODEL_SHARE_PCT: f64 = 20.0;
+/// A second minimum of the residual (beyond [`MINIMUM_WIDTH_S`] of the
+/// best) within this factor of the best makes the offset ambiguous.
+pub const AMBIGUITY_RATIO: f64 = 1.5;
+/// The coarse scan's largest step, s.
+pub const SCAN_STEP_S: f64 = 0.05;
+/// How far from the best offset another minimum counts as a second one, s.
+pub const MINIMUM_WIDTH_S: f64 = 0.25;
+/// Outliers: residuals beyond the median plus this many robust standard
+/// deviations (1.4826 MAD), and beyond [`OUTLIER_FLOOR_MM`].
+pub const OUTLIER_SIGMAS: f64 = 6.0;
+pub const OUTLIER_FLOOR_MM: f64 = 1.0;
+
+/// How a validation is made.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ValidationOptions {
+    /// The offsets searched: within plus or minus this, seconds.
+    pub max_offset_s: f64,
+    /// Keep outliers in the fit and the figures (they are reported either way).
+    pub keep_outliers: bool,
+}
+
+/// Registration with outliers left out: register all, drop residuals beyond
+/// the robust threshold, register again. (transform, rms of those kept,
+/// which were kept).
+fn robust_register(model: &[Point3<f64>], tracker: &[Point3<f64>]) -> Result<(Isometry3<f64>, f64, Vec<bool>), ValidationError> {
+    let (iso, _) = register(model, tracker)?;
+    let e: Vec<f64> = model.iter().zip(tracker).map(|(m, t)| (m - iso * t).norm()).collect();
+    let keep = inliers(&e);
+    let (a, b): (Vec<_>, Vec<_>) = model
+        .iter()
+        .zip(tracker)
+        .zip(&keep)
+        .filter(|(_, k)| **k)
+        .map(|((m, t), _)| (*m, *t))
+        .unzip();
+    let (iso, rms) = register(&a, &b)?;
+    Ok((iso, rms, keep))
+}
+
+/// Which of `errors` are within the outlier threshold.
+fn inliers(errors: &[f64]) -> Vec<bool> {
+    let mut sorted: Vec<f64> = errors.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted.get(sorted.len() / 2).copied().unwrap_or(0.0);
+    let mut dev: Vec<f64> = errors.iter().map(|e| (e - median).abs()).collect();
+    dev.sort_by(f64::total_cmp);
+    let mad = dev.get(dev.len() / 2).copied().unwrap_or(0.0);
+    let limit = (median + OUTLIER_SIGMAS * 1.4826 * mad).max(median + OUTLIER_FLOOR_MM);
+    errors.iter().map(|&e| e.is_finite() && e <= limit).collect()
 }
 
 /// The rigid transform `base_from_tracker` that best maps `tracker` points
@@ -124,6 +197,20 @@ pub struct Validation {
     pub samples: Vec<(f64, Point3<f64>, Point3<f64>, f64)>,
     /// The error in each bending plane visited (paper Fig. fkval c, d).
     pub by_plane: Vec<PlaneError>,
+    /// Tracker samples given, and paired with the session at the offset.
+    pub tracker_samples: usize,
+    pub paired: usize,
+    /// Share of the tracker's samples paired, and of the session's span
+    /// they cover, percent.
+    pub tracker_share_pct: f64,
+    pub model_share_pct: f64,
+    /// Paired samples beyond the outlier threshold: how many, the worst
+    /// error, and whether they were kept in the figures.
+    pub outliers: usize,
+    pub worst_outlier_mm: Option<f64>,
+    pub outliers_kept: bool,
+    /// The residual's next lowest minimum away from the best, if any: (offset s, rms mm).
+    pub runner_up: Option<(f64, f64)>,
 }
 
 /// Below this distance from the base axis the model tip is "straight": its
@@ -176,41 +263,118 @@ pub fn by_bending_plane(samples: &[(f64, Point3<f64>, Point3<f64>, f64)]) -> Vec
 }
 
 /// Aligns the tracker in time with the model (the offset within
-/// `max_offset_s` whose registration leaves the smallest residual: a coarse
-/// scan, then a golden-section refinement), registers it, and reports the
-/// tip error.
+/// `max_offset_s` whose registration, outliers left out, leaves the smallest
+/// residual: a coarse scan, then a golden-section refinement), registers
+/// it, and reports the tip error. The offset is taken only where the pairs
+/// cover [`MIN_TRACKER_SHARE_PCT`] of the tracker's samples and
+/// [`MIN_MODEL_SHARE_PCT`] of the session, and where the residual has one
+/// clear minimum (no other within [`AMBIGUITY_RATIO`] of it).
 ///
 /// # Errors
-/// Too few overlapping samples, or a degenerate motion.
+/// Times not increasing, too little overlap, an ambiguous offset, too few
+/// overlapping samples, or a degenerate motion.
 pub fn validate(model: &[TimedPoint], tracker: &[TimedPoint], max_offset_s: f64) -> Result<Validation, ValidationError> {
-    // (residual, pairs) at one offset
-    let fit = |off: f64| -> (f64, usize) {
+    validate_with(
+        model,
+        tracker,
+        &ValidationOptions {
+            max_offset_s,
+            keep_outliers: false,
+        },
+    )
+}
+
+/// [`validate`] with its options.
+///
+/// # Errors
+/// As [`validate`].
+#[allow(clippy::too_many_lines)] // one procedure, in the order a reader checks it
+pub fn validate_with(model: &[TimedPoint], tracker: &[TimedPoint], opts: &ValidationOptions) -> Result<Validation, ValidationError> {
+    // the tracker's times must increase (the file reader refuses others;
+    // here for every caller); the model's are the console's ticks
+    if let Some(k) = tracker.windows(2).position(|w| w[1].t_s <= w[0].t_s || !w[1].t_s.is_finite()) {
+        return Err(ValidationError::Unordered(k + 1));
+    }
+    let max_offset_s = if opts.max_offset_s.is_finite() {
+        opts.max_offset_s.abs()
+    } else {
+        0.0
+    };
+    let model_span = match (model.first(), model.last()) {
+        (Some(a), Some(b)) if b.t_s > a.t_s => b.t_s - a.t_s,
+        _ => return Err(ValidationError::TooFew(model.len().min(tracker.len()))),
+    };
+    // shares of the overlap at one offset, percent
+    // (the tracker samples that pair are those whose time, less the
+    // offset, lies within the model's span: two binary searches, as the
+    // tracker's times increase)
+    let (m0, m1) = (model.first().map_or(0.0, |p| p.t_s), model.last().map_or(0.0, |p| p.t_s));
+    let shares = |off: f64| -> (f64, f64) {
+        let lo = tracker.partition_point(|t| t.t_s - off < m0);
+        let hi = tracker.partition_point(|t| t.t_s - off <= m1);
+        let n = hi.saturating_sub(lo);
+        let tracker_pct = 100.0 * n as f64 / tracker.len().max(1) as f64;
+        let model_pct = match (tracker.get(lo), hi.checked_sub(1).and_then(|h| tracker.get(h))) {
+            (Some(a), Some(b)) if n > 0 => 100.0 * (b.t_s - a.t_s) / model_span,
+            _ => 0.0,
+        };
+        (tracker_pct, model_pct)
+    };
+    let enough = |sh: (f64, f64)| sh.0 >= MIN_TRACKER_SHARE_PCT && sh.1 >= MIN_MODEL_SHARE_PCT;
+    // residual at one offset (infinite where the overlap is too small)
+    let cost = |off: f64| -> f64 {
+        if !enough(shares(off)) {
+            return f64::INFINITY;
+        }
         let (a, b) = pairs(model, tracker, off);
         if a.len() < 10 {
-            return (f64::INFINITY, a.len());
+            return f64::INFINITY;
         }
-        (register(&a, &b).map_or(f64::INFINITY, |(_, rms)| rms), a.len())
+        robust_register(&a, &b).map_or(f64::INFINITY, |(_, rms, _)| rms)
     };
-    let steps = 200;
-    let scan: Vec<(f64, f64, usize)> = (0..=steps)
+    // a scan at most SCAN_STEP_S apart (only offsets with enough overlap
+    // cost a registration), then a golden-section refinement
+    let steps = ((2.0 * max_offset_s / SCAN_STEP_S).ceil() as u32).clamp(200, 200_000);
+    let scan: Vec<(f64, f64)> = (0..=steps)
         .map(|k| {
             let off = -max_offset_s + 2.0 * max_offset_s * f64::from(k) / f64::from(steps);
-            let (c, n) = fit(off);
-            (off, c, n)
+            (off, cost(off))
         })
         .collect();
-    // an offset that pairs few samples fits them too well: only offsets that
-    // keep at least half of the best overlap compete
-    let most = scan.iter().map(|s| s.2).max().unwrap_or(0);
-    let cost = |off: f64| -> f64 {
-        let (c, n) = fit(off);
-        if 2 * n < most { f64::INFINITY } else { c }
+    let Some(&(best, best_c)) = scan.iter().filter(|s| s.1.is_finite()).min_by(|a, b| a.1.total_cmp(&b.1)) else {
+        // nowhere enough overlap: say how much there was at best
+        let (tracker_pct, model_pct) = scan
+            .iter()
+            .map(|s| shares(s.0))
+            .max_by(|a, b| (a.0.min(a.1 * 2.5)).total_cmp(&(b.0.min(b.1 * 2.5))))
+            .unwrap_or((0.0, 0.0));
+        if tracker_pct >= MIN_TRACKER_SHARE_PCT && model_pct >= MIN_MODEL_SHARE_PCT {
+            return Err(ValidationError::TooFew(0));
+        }
+        return Err(ValidationError::Overlap { tracker_pct, model_pct });
     };
-    let best = scan
+    // the lowest local minimum away from the best one
+    let runner_up = scan
         .iter()
-        .filter(|s| 2 * s.2 >= most)
-        .min_by(|a, b| a.1.total_cmp(&b.1))
-        .map_or(0.0, |s| s.0);
+        .enumerate()
+        .filter(|(k, s)| {
+            s.1.is_finite()
+                && (s.0 - best).abs() > MINIMUM_WIDTH_S
+                && scan.get(k.wrapping_sub(1)).is_none_or(|p| p.1 >= s.1)
+                && scan.get(k + 1).is_none_or(|n| n.1 >= s.1)
+        })
+        .map(|(_, s)| *s)
+        .min_by(|a, b| a.1.total_cmp(&b.1));
+    if let Some((second_s, second_mm)) = runner_up
+        && second_mm < AMBIGUITY_RATIO * best_c
+    {
+        return Err(ValidationError::Ambiguous {
+            best_s: best,
+            best_mm: best_c,
+            second_s,
+            second_mm,
+        });
+    }
     let h = 2.0 * max_offset_s / f64::from(steps);
     let (mut lo, mut hi) = (best - h, best + h);
     let g = (5f64.sqrt() - 1.0) / 2.0;
@@ -222,13 +386,16 @@ pub fn validate(model: &[TimedPoint], tracker: &[TimedPoint], max_offset_s: f64)
             lo = x1;
         }
     }
-    let offset_s = 0.5 * (lo + hi);
+    let mut offset_s = 0.5 * (lo + hi);
+    if !cost(offset_s).is_finite() {
+        offset_s = best;
+    }
     let (a, b) = pairs(model, tracker, offset_s);
     if a.len() < 10 {
         return Err(ValidationError::TooFew(a.len()));
     }
-    let (iso, _) = register(&a, &b)?;
-    let samples: Vec<_> = tracker
+    let (iso, _, keep) = robust_register(&a, &b)?;
+    let all: Vec<_> = tracker
         .iter()
         .filter_map(|t| {
             let tm = t.t_s - offset_s;
@@ -238,9 +405,25 @@ pub fn validate(model: &[TimedPoint], tracker: &[TimedPoint], max_offset_s: f64)
             })
         })
         .collect();
+    let outliers = keep.iter().filter(|k| !**k).count();
+    let worst_outlier_mm = all
+        .iter()
+        .zip(&keep)
+        .filter(|(_, k)| !**k)
+        .map(|(s, _)| s.3)
+        .fold(None, |m: Option<f64>, e| Some(m.map_or(e, |m| m.max(e))));
+    let samples: Vec<_> = if opts.keep_outliers {
+        all.clone()
+    } else {
+        all.iter().zip(&keep).filter(|(_, k)| **k).map(|(s, _)| *s).collect()
+    };
     let n = samples.len();
+    if n < 10 {
+        return Err(ValidationError::TooFew(n));
+    }
     let rmse_mm = (samples.iter().map(|s| s.3 * s.3).sum::<f64>() / n as f64).sqrt();
     let max_mm = samples.iter().map(|s| s.3).fold(0.0, f64::max);
+    let (tracker_share_pct, model_share_pct) = shares(offset_s);
     Ok(Validation {
         offset_s,
         base_from_tracker: iso,
@@ -249,6 +432,14 @@ pub fn validate(model: &[TimedPoint], tracker: &[TimedPoint], max_offset_s: f64)
         max_mm,
         by_plane: by_bending_plane(&samples),
         samples,
+        tracker_samples: tracker.len(),
+        paired: all.len(),
+        tracker_share_pct,
+        model_share_pct,
+        outliers,
+        worst_outlier_mm,
+        outliers_kept: opts.keep_outliers,
+        runner_up,
     })
 }
 

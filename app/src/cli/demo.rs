@@ -12,7 +12,7 @@ use crate::control::controller::{ControlConfig, Controller};
 use crate::control::realtime;
 use crate::launch::window::{self, Options};
 use crate::limits;
-use crate::session::record::{Recorder, recording_path};
+use crate::session::record::{RecordOptions, Recorder, recording_path};
 use crate::signals::StopRequest;
 use crate::unit::calibrations::CalibrationSource;
 use crate::unit::open::open_device;
@@ -39,6 +39,13 @@ pub struct DemoArgs {
     /// date, time and unit serial.
     #[arg(long, value_name = "FILE")]
     record: Option<PathBuf>,
+    /// Write over an existing recording file.
+    #[arg(long)]
+    overwrite: bool,
+    /// Make the recording's writes fail after this many bytes, as a disk
+    /// filling up would (for the test of a full disk).
+    #[arg(long, hide = true, value_name = "BYTES")]
+    fail_record_after_bytes: Option<u64>,
     /// The unit to drive (device configuration: serial, UDP or a simulated
     /// unit); demo mode's simulated unit without it.
     #[arg(long, value_name = "FILE")]
@@ -239,6 +246,8 @@ pub fn run(args: DemoArgs) -> ExitCode {
         Transport::Sim(s) => s.serial.clone(),
         _ => "unit".into(),
     });
+    // the console clock's zero (the recording's times count from it)
+    let start = Instant::now();
     let recorder = match &args.record {
         None => None,
         Some(target) => {
@@ -249,7 +258,12 @@ pub fn run(args: DemoArgs) -> ExitCode {
                 ("started_utc", jiff::Timestamp::now().to_string()),
                 ("console", env!("CARGO_PKG_VERSION").to_owned()),
             ];
-            match Recorder::start(&path, &meta) {
+            let opts = RecordOptions {
+                overwrite: args.overwrite,
+                fail_after_bytes: args.fail_record_after_bytes,
+                ..RecordOptions::new(start)
+            };
+            match Recorder::start(&path, &meta, opts) {
                 Ok(r) => {
                     controller.set_recorder(Some(Box::new(r.sink())));
                     Some(r)
@@ -262,7 +276,6 @@ pub fn run(args: DemoArgs) -> ExitCode {
         }
     };
     let stop = StopRequest::install();
-    let start = Instant::now();
     let handle = realtime::spawn(controller, vec![Box::new(ScriptedStick { start })], start);
     handle.send(Intent::SelectSegment(SegmentSel::Distal));
     // every power-up is homed first: the session's seconds count from there
@@ -285,12 +298,23 @@ pub fn run(args: DemoArgs) -> ExitCode {
         .zip(faults_homing)
         .map(|(end, homing)| end.saturating_sub(homing));
     drop(handle);
+    let mut recording_failed = false;
     let recording = recorder.map(|r| {
         let path = r.path().display().to_string();
-        match r.finish() {
-            Ok(n) => json!({ "path": path, "messages": n }),
-            Err(e) => json!({ "path": path, "error": e.to_string() }),
+        let sink_dropped = r.sink().dropped();
+        let done = r.finish();
+        if let Some(why) = &done.failure {
+            recording_failed = true;
+            eprintln!("dissector-console demo: the recording {path} failed: {why}");
         }
+        json!({
+            "path": path,
+            "messages": done.messages,
+            "dropped": sink_dropped.max(done.dropped_after_failure),
+            "dropped_after_failure": done.dropped_after_failure,
+            "finished": done.finished,
+            "error": done.failure,
+        })
     });
     let Some(s) = snap else {
         eprintln!("dissector-console demo: the control loop produced no snapshot");
@@ -340,7 +364,7 @@ pub fn run(args: DemoArgs) -> ExitCode {
     println!("{doc}");
     // a session ended early by a signal is a normal end; homing that did not
     // finish otherwise is not
-    if faults.is_empty() && (homed || stopped) {
+    if faults.is_empty() && (homed || stopped) && !recording_failed {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(1)

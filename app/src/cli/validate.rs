@@ -6,7 +6,7 @@
 use crate::session::validation::{model_track, pairs_csv, parse_tracker, report_json};
 use clap::Args;
 use dissector_core::Robot;
-use dissector_core::validation::validate;
+use dissector_core::validation::{ValidationOptions, validate_with};
 use serde_json::json;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -26,11 +26,29 @@ pub struct ValidateArgs {
     /// Also write every paired sample (time, model tip, tracker tip, error).
     #[arg(long, value_name = "CSV")]
     csv_out: Option<PathBuf>,
+    /// The tracker's timestamps: seconds of the session (the console clock,
+    /// from 0 at its start) or Unix time (seconds since 1970-01-01 UTC,
+    /// aligned through the recording's clock epoch).
+    #[arg(long, value_enum, default_value = "session")]
+    tracker_time: TrackerTime,
+    /// Validate a damaged recording (what could be read); without it a
+    /// damaged recording is refused, its damage reported.
+    #[arg(long)]
+    allow_damaged: bool,
+    /// Keep outliers in the fit and the figures (they are reported either way).
+    #[arg(long)]
+    keep_outliers: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum TrackerTime {
+    Session,
+    Unix,
 }
 
 pub fn run(args: ValidateArgs) -> ExitCode {
     let robot = Robot::default();
-    let model = match model_track(&args.recording, &robot) {
+    let track = match model_track(&args.recording, &robot) {
         Ok(m) => m,
         Err(e) => {
             eprintln!("dissector-console validate: {e}");
@@ -41,14 +59,42 @@ pub fn run(args: ValidateArgs) -> ExitCode {
     let parsed = crate::limits::read_text(&args.tracker, crate::limits::TRACKER)
         .map_err(|e| e.to_string())
         .and_then(|t| parse_tracker(&name, &t));
-    let (tracker, skipped) = match parsed {
+    let (mut tracker, skipped) = match parsed {
         Ok(t) => t,
         Err(e) => {
             eprintln!("dissector-console validate: {e}");
             return ExitCode::from(2);
         }
     };
-    let v = match validate(&model, &tracker, args.max_offset_s.abs()) {
+    let damage = track.damage.json();
+    if track.damage.any() {
+        let t0 = (track.clock_epoch_unix_s * 1e9) as u64;
+        let said = format!("{}: {}", args.recording.display(), track.damage.sentence(t0));
+        if !args.allow_damaged {
+            eprintln!("dissector-console validate: {said}; refused (--allow-damaged validates what could be read)");
+            println!("{}", json!({ "error": "damaged recording", "recording": damage }));
+            return ExitCode::from(1);
+        }
+        eprintln!("dissector-console validate: {said}; validating what could be read");
+    }
+    if args.tracker_time == TrackerTime::Unix {
+        if track.clock_epoch_unix_s == 0.0 {
+            eprintln!(
+                "dissector-console validate: {} does not say when its clock started (recorded before times were UTC): use --tracker-time session",
+                args.recording.display()
+            );
+            return ExitCode::from(2);
+        }
+        for t in &mut tracker {
+            t.t_s -= track.clock_epoch_unix_s;
+        }
+    }
+    let model = track.points;
+    let opts = ValidationOptions {
+        max_offset_s: args.max_offset_s.abs(),
+        keep_outliers: args.keep_outliers,
+    };
+    let v = match validate_with(&model, &tracker, &opts) {
         Ok(v) => v,
         Err(e) => {
             eprintln!("dissector-console validate: {e}");
@@ -66,6 +112,12 @@ pub fn run(args: ValidateArgs) -> ExitCode {
     report["model_samples"] = json!(model.len());
     report["tracker_samples"] = json!(tracker.len());
     report["tracker_lines_skipped"] = json!(skipped);
+    report["tracker_time"] = json!(if args.tracker_time == TrackerTime::Unix {
+        "unix"
+    } else {
+        "session"
+    });
+    report["recording"] = damage;
     println!("{report}");
     ExitCode::SUCCESS
 }

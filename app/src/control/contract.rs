@@ -283,6 +283,8 @@ pub trait Playback {
     /// The model's tip over the session (FK of the measured joints, the
     /// commanded ones where nothing was measured), for validation.
     fn model_track(&self) -> Vec<dissector_core::validation::TimedPoint>;
+    /// What of the recording was lost, in words, when it is damaged.
+    fn damage(&self) -> Option<String>;
 }
 
 /// Something polled each tick for input (gamepad, wireless joystick).

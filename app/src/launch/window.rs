@@ -12,7 +12,7 @@ use crate::control::realtime;
 use crate::input::gamepad::gamepad_poller;
 use crate::input::joystick::joystick_poller;
 use crate::platform::keep_off_control_cpu;
-use crate::session::record::{Recorder, file_name};
+use crate::session::record::{RecordOptions, Recorder, file_name};
 use crate::session::replay::{Recording, ReplayControl};
 use crate::signals::StopRequest;
 use crate::ui::app::ConsoleApp;
@@ -195,7 +195,7 @@ pub fn run(opts: Options) -> ExitCode {
                     ("started_utc", jiff::Timestamp::now().to_string()),
                     ("console", env!("CARGO_PKG_VERSION").to_owned()),
                 ];
-                Recorder::start(&path, &meta).map_err(|e| e.to_string())
+                Recorder::start(&path, &meta, RecordOptions::new(start)).map_err(|e| e.to_string())
             });
         match started {
             Ok(r) => {
@@ -268,9 +268,13 @@ pub fn run(opts: Options) -> ExitCode {
     );
     if let Some(r) = recorder {
         let path = r.path().display().to_string();
-        match r.finish() {
-            Ok(n) => eprintln!("dissector-console: {n} messages recorded in {path}"),
-            Err(e) => eprintln!("dissector-console: {e}"),
+        let done = r.finish();
+        match done.failure {
+            None => eprintln!("dissector-console: {} messages recorded in {path}", done.messages),
+            Some(why) => eprintln!(
+                "dissector-console: the recording {path} failed: {why}; {} messages were written before, {} records were not",
+                done.messages, done.dropped_after_failure
+            ),
         }
     }
     window_exit(result)

@@ -177,7 +177,7 @@ impl RecordSink for ChannelSink {
 /// The recorder thread and its file.
 pub struct Recorder {
     sink: Option<ChannelSink>,
-    thread: Option<std::thread::JoinHandle<Result<u64, String>>>,
+    thread: Option<std::thread::JoinHandle<RecordSummary>>,
     path: PathBuf,
 }
 
@@ -216,11 +216,19 @@ const POLL_EVERY: Duration = Duration::from_millis(5);
 /// How often the open chunk is closed and the file flushed.
 pub const FLUSH_EVERY: Duration = Duration::from_millis(500);
 
-fn write_all<W: Write + Seek>(w: &mut mcap::Writer<W>, ids: &[u16; 5], seq: &mut [u32; 5], r: &Record) -> Result<(), String> {
-    let data = serde_json::to_vec(r).map_err(|e| e.to_string())?;
+fn write_all<W: Write + Seek>(
+    w: &mut mcap::Writer<W>,
+    ids: &[u16; 5],
+    seq: &mut [u32; 5],
+    epoch_ns: u64,
+    r: &Record,
+) -> Result<(), mcap::McapError> {
+    let data = serde_json::to_vec(r).unwrap_or_default();
     let ch = channel(r);
     seq[ch] += 1;
-    let t_ns = r.t_us() * 1000;
+    // log and publish times in ns since the Unix epoch (UTC), as MCAP
+    // readers expect: the console clock's zero plus the record's time
+    let t_ns = epoch_ns.saturating_add(r.t_us().saturating_mul(1000));
     w.write_to_known_channel(
         &mcap::records::MessageHeader {
             channel_id: ids[ch],
@@ -230,7 +238,112 @@ fn write_all<W: Write + Seek>(w: &mut mcap::Writer<W>, ids: &[u16; 5], seq: &mut
         },
         &data,
     )
-    .map_err(|e| e.to_string())
+}
+
+/// A write error in words: a full disk says so, with what is free where.
+fn write_failure(e: &mcap::McapError, path: &Path, free_bytes: &DiskProbe) -> String {
+    let io = match e {
+        mcap::McapError::Io(io) => Some(io),
+        _ => None,
+    };
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    match io.and_then(std::io::Error::raw_os_error) {
+        Some(28) => format!(
+            "the disk is full: {} bytes free on {}",
+            free_bytes(path).map_or_else(|_| "no".to_owned(), |f| f.to_string()),
+            dir.display()
+        ),
+        Some(122) => format!("the disk quota on {} is used up", dir.display()),
+        _ => e.to_string(),
+    }
+}
+
+/// A file that fails with "no space left" after `limit` bytes: the disk
+/// filling under a recording, for tests and `demo --fail-record-after-bytes`.
+pub struct FillingFile {
+    file: std::fs::File,
+    left: u64,
+}
+
+impl FillingFile {
+    #[must_use]
+    pub fn new(file: std::fs::File, limit: u64) -> Self {
+        Self { file, left: limit }
+    }
+}
+
+impl Write for FillingFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if self.left == 0 {
+            return Err(std::io::Error::from_raw_os_error(28));
+        }
+        let n = buf.len().min(usize::try_from(self.left).unwrap_or(usize::MAX));
+        let n = self.file.write(buf.get(..n).unwrap_or_default())?;
+        self.left -= n as u64;
+        Ok(n)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.file.flush()
+    }
+}
+
+impl Seek for FillingFile {
+    fn seek(&mut self, pos: std::io::SeekFrom) -> std::io::Result<u64> {
+        self.file.seek(pos)
+    }
+}
+
+/// What the recorder thread ends with.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct RecordSummary {
+    /// Messages written.
+    pub messages: u64,
+    /// Records not written after a write failure (also counted in the sink's
+    /// dropped count).
+    pub dropped_after_failure: u64,
+    /// The write failure, in words.
+    pub failure: Option<String>,
+    /// Whether the file got its summary and footer (a finished file).
+    pub finished: bool,
+}
+
+/// How a recording is made.
+#[derive(Clone)]
+pub struct RecordOptions {
+    /// The Unix time of the console clock's zero, ns: log times are it plus
+    /// each record's `t_us`.
+    pub clock_epoch_unix_ns: u64,
+    /// Write over an existing file.
+    pub overwrite: bool,
+    /// Free space of the recording's file system.
+    pub free_bytes: DiskProbe,
+    /// How often the recorder asks it.
+    pub check_every: Duration,
+    /// Fail writes after this many bytes (a disk filling up).
+    pub fail_after_bytes: Option<u64>,
+}
+
+impl RecordOptions {
+    /// The Unix time (ns) of an instant of the monotonic clock.
+    #[must_use]
+    pub fn epoch_of(start: Instant) -> u64 {
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64);
+        now.saturating_sub(start.elapsed().as_nanos() as u64)
+    }
+
+    /// A new file, the real disk probe every 5 s, the console clock's zero at `start`.
+    #[must_use]
+    pub fn new(start: Instant) -> Self {
+        Self {
+            clock_epoch_unix_ns: Self::epoch_of(start),
+            overwrite: false,
+            free_bytes: Arc::new(free_bytes),
+            check_every: Duration::from_secs(5),
+            fail_after_bytes: None,
+        }
+    }
 }
 
 impl Recorder {
@@ -238,41 +351,56 @@ impl Recorder {
     /// file's header metadata (unit serial, console version …).
     ///
     /// # Errors
-    /// The file cannot be created or its header written.
-    pub fn start(path: &Path, metadata: &[(&str, String)]) -> Result<Self, RecordError> {
-        Self::start_with(path, metadata, Arc::new(free_bytes), Duration::from_secs(5))
-    }
-
-    /// [`Self::start`] with the free-space probe and how often the recorder
-    /// asks it (a test's small or filling disk).
-    ///
-    /// # Errors
-    /// As [`Self::start`].
-    pub fn start_with(path: &Path, metadata: &[(&str, String)], free_bytes: DiskProbe, check_every: Duration) -> Result<Self, RecordError> {
+    /// The file exists (without `overwrite`), cannot be created or its
+    /// header written.
+    #[allow(clippy::too_many_lines)] // the recorder thread's loop reads best whole
+    pub fn start(path: &Path, metadata: &[(&str, String)], opts: RecordOptions) -> Result<Self, RecordError> {
+        let RecordOptions {
+            clock_epoch_unix_ns: epoch_ns,
+            overwrite,
+            free_bytes,
+            check_every,
+            fail_after_bytes,
+        } = opts;
+        let shown = path.display().to_string();
         if let Ok(free) = free_bytes(path)
             && free < STOP_FREE_BYTES
         {
             return Err(RecordError::Write {
-                path: path.display().to_string(),
+                path: shown,
                 why: format!("only {} MB free on its disk", free >> 20),
             });
         }
         // a FIFO or a device would block or swallow the session
-        crate::limits::writable_as_file(path, "the recording").map_err(|why| RecordError::Write {
-            path: path.display().to_string(),
-            why,
+        crate::limits::writable_as_file(path, "the recording").map_err(|why| RecordError::Write { path: shown.clone(), why })?;
+        let mut open = std::fs::OpenOptions::new();
+        open.write(true);
+        if overwrite {
+            open.create(true).truncate(true);
+        } else {
+            open.create_new(true);
+        }
+        let file = open.open(path).map_err(|e| {
+            if e.kind() == std::io::ErrorKind::AlreadyExists {
+                RecordError::Write {
+                    path: shown.clone(),
+                    why: "the file exists; give a new name, or --overwrite".into(),
+                }
+            } else {
+                RecordError::Create {
+                    path: shown.clone(),
+                    source: e,
+                }
+            }
         })?;
-        let file = std::fs::File::create(path).map_err(|e| RecordError::Create {
-            path: path.display().to_string(),
-            source: e,
-        })?;
-        let name = path.display().to_string();
+        let file = FillingFile::new(file, fail_after_bytes.unwrap_or(u64::MAX));
+        let name = shown.clone();
         let werr = |e: mcap::McapError| RecordError::Write {
             path: name.clone(),
             why: e.to_string(),
         };
         let mut w = mcap::WriteOptions::new()
-            .compression(None)
+            .compression(Some(mcap::Compression::Zstd))
             .profile("")
             .library(concat!("dissector-console ", env!("CARGO_PKG_VERSION")))
             .chunk_size(Some(256 * 1024))
@@ -280,22 +408,28 @@ impl Recorder {
             .map_err(werr)?;
         let mut ids = [0u16; 5];
         for (k, (topic, schema, json_schema)) in channels().into_iter().enumerate() {
-            let bytes = serde_json::to_vec(&json_schema).expect("a JSON value serialises");
+            let bytes = serde_json::to_vec(&json_schema).unwrap_or_default();
             let sid = w.add_schema(schema, "jsonschema", &bytes).map_err(werr)?;
             ids[k] = w
                 .add_channel(sid, topic, "json", &std::collections::BTreeMap::new())
                 .map_err(werr)?;
         }
-        let meta = mcap::records::Metadata {
+        let mut entries: std::collections::BTreeMap<String, String> = metadata.iter().map(|(k, v)| ((*k).to_owned(), v.clone())).collect();
+        entries.insert("clock_epoch_unix_ns".into(), epoch_ns.to_string());
+        entries.insert(
+            "time".into(),
+            "log_time and publish_time: ns since the Unix epoch (UTC); t_us in each message: the console clock, µs".into(),
+        );
+        w.write_metadata(&mcap::records::Metadata {
             name: "session".into(),
-            metadata: metadata.iter().map(|(k, v)| ((*k).to_owned(), v.clone())).collect(),
-        };
-        w.write_metadata(&meta).map_err(werr)?;
+            metadata: entries,
+        })
+        .map_err(werr)?;
         w.flush().map_err(werr)?;
         let (tx, rx): (SyncSender<Record>, Receiver<Record>) = std::sync::mpsc::sync_channel(16_384);
         let dropped = Arc::new(AtomicU64::new(0));
         let notice: Arc<std::sync::Mutex<Option<String>>> = Arc::default();
-        let (note, where_) = (notice.clone(), path.to_owned());
+        let (note, where_, dropped_here) = (notice.clone(), path.to_owned(), dropped.clone());
         let say = move |text: String| {
             if let Ok(mut n) = note.lock() {
                 *n = Some(text);
@@ -310,13 +444,21 @@ impl Recorder {
             .name("recorder".into())
             .spawn(move || {
                 let mut seq = [0u32; 5];
-                let mut written = 0u64;
+                let mut out = RecordSummary::default();
                 let mut last_flush = Instant::now();
                 let mut last_disk = Instant::now();
                 let mut warned = false;
+                let failed = |e: &mcap::McapError, out: &mut RecordSummary| {
+                    let why = write_failure(e, &where_, &free_bytes);
+                    say(format!(
+                        "Recording failed: {why}. What was written before is kept in {}; nothing more is recorded.",
+                        where_.display()
+                    ));
+                    out.failure = Some(why);
+                };
                 loop {
                     // free disk, every 5 s: warn once when low, stop before full
-                    if last_disk.elapsed() >= check_every {
+                    if out.failure.is_none() && last_disk.elapsed() >= check_every {
                         last_disk = Instant::now();
                         if let Ok(free) = free_bytes(&where_) {
                             if free < STOP_FREE_BYTES {
@@ -338,26 +480,61 @@ impl Recorder {
                     // thread take the channel's wake-up lock, which this
                     // ordinary thread may hold when it is preempted. Polling
                     // keeps the control thread's sends lock-free.
-                    match rx.try_recv() {
-                        Ok(r) => {
-                            write_all(&mut w, &ids, &mut seq, &r)?;
-                            written += 1;
-                            // drain what queued meanwhile
-                            while let Ok(r) = rx.try_recv() {
-                                write_all(&mut w, &ids, &mut seq, &r)?;
-                                written += 1;
+                    let mut any = false;
+                    loop {
+                        match rx.try_recv() {
+                            Ok(r) => {
+                                any = true;
+                                if out.failure.is_some() {
+                                    // after a failure: counted, not written
+                                    out.dropped_after_failure += 1;
+                                    dropped_here.fetch_add(1, Ordering::Relaxed);
+                                } else if let Err(e) = write_all(&mut w, &ids, &mut seq, epoch_ns, &r) {
+                                    failed(&e, &mut out);
+                                    out.dropped_after_failure += 1;
+                                    dropped_here.fetch_add(1, Ordering::Relaxed);
+                                } else {
+                                    out.messages += 1;
+                                }
+                            }
+                            Err(std::sync::mpsc::TryRecvError::Empty) => break,
+                            Err(std::sync::mpsc::TryRecvError::Disconnected) => {
+                                if out.failure.is_none() {
+                                    match w.finish() {
+                                        Ok(_) => out.finished = true,
+                                        Err(e) => failed(&e, &mut out),
+                                    }
+                                }
+                                return out;
                             }
                         }
-                        Err(std::sync::mpsc::TryRecvError::Empty) => std::thread::sleep(POLL_EVERY),
-                        Err(std::sync::mpsc::TryRecvError::Disconnected) => break,
                     }
-                    if last_flush.elapsed() >= FLUSH_EVERY {
-                        w.flush().map_err(|e| e.to_string())?;
+                    if !any {
+                        std::thread::sleep(POLL_EVERY);
+                    }
+                    if out.failure.is_none() && last_flush.elapsed() >= FLUSH_EVERY {
+                        if let Err(e) = w.flush() {
+                            failed(&e, &mut out);
+                        }
                         last_flush = Instant::now();
                     }
                 }
-                w.finish().map_err(|e| e.to_string())?;
-                Ok(written)
+                // stopped for the disk: finished, what follows counted
+                if let Err(e) = w.finish() {
+                    failed(&e, &mut out);
+                } else {
+                    out.finished = true;
+                }
+                loop {
+                    match rx.try_recv() {
+                        Ok(_) => {
+                            out.dropped_after_failure += 1;
+                            dropped_here.fetch_add(1, Ordering::Relaxed);
+                        }
+                        Err(std::sync::mpsc::TryRecvError::Empty) => std::thread::sleep(POLL_EVERY),
+                        Err(std::sync::mpsc::TryRecvError::Disconnected) => return out,
+                    }
+                }
             })
             .map_err(|e| RecordError::Create {
                 path: path.display().to_string(),
@@ -381,20 +558,17 @@ impl Recorder {
         &self.path
     }
 
-    /// Ends the recording: the file gets its summary and footer. Returns the
-    /// number of messages written.
-    ///
-    /// # Errors
-    /// Writing failed (the file holds what was flushed before).
-    pub fn finish(mut self) -> Result<u64, RecordError> {
+    /// Ends the recording: the file gets its summary and footer (unless
+    /// writing failed: then it holds what was written before). What the
+    /// recorder did.
+    #[must_use]
+    pub fn finish(mut self) -> RecordSummary {
         self.sink = None;
-        let r = self
-            .thread
-            .take()
-            .map_or(Ok(0), |t| t.join().unwrap_or_else(|_| Err("the recorder thread panicked".into())));
-        r.map_err(|why| RecordError::Write {
-            path: self.path.display().to_string(),
-            why,
+        self.thread.take().map_or_else(RecordSummary::default, |t| {
+            t.join().unwrap_or_else(|_| RecordSummary {
+                failure: Some("the recorder thread panicked".into()),
+                ..RecordSummary::default()
+            })
         })
     }
 }
@@ -454,22 +628,25 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let fixed = |mb: u64| -> DiskProbe { Arc::new(move |_: &Path| Ok(mb << 20)) };
         // under 100 MB: refused, said, no file made
-        let e = Recorder::start_with(&dir.join("a.mcap"), &[], fixed(60), Duration::from_millis(20))
-            .err()
-            .expect("refused");
+        let opts = |free: DiskProbe| RecordOptions {
+            free_bytes: free,
+            check_every: Duration::from_millis(20),
+            ..RecordOptions::new(Instant::now())
+        };
+        let e = Recorder::start(&dir.join("a.mcap"), &[], opts(fixed(60))).err().expect("refused");
         assert!(e.to_string().contains("only 60 MB free"), "{e}");
         assert!(!dir.join("a.mcap").exists());
         // under 1 GB: records, with a warning
-        let r = Recorder::start_with(&dir.join("b.mcap"), &[], fixed(500), Duration::from_millis(20)).unwrap();
+        let r = Recorder::start(&dir.join("b.mcap"), &[], opts(fixed(500))).unwrap();
         assert!(r.sink().take_notice().unwrap().contains("only 500 MB free"));
         r.sink().emit(log(1));
-        assert_eq!(r.finish().unwrap(), 1);
+        assert_eq!(r.finish().messages, 1);
         // a disk that fills during the session: stopped, said, the file kept
         let free_mb = Arc::new(AtomicU64::new(5000));
         let f2 = free_mb.clone();
         let probe: DiskProbe = Arc::new(move |_: &Path| Ok(f2.load(Ordering::Relaxed) << 20));
         let path = dir.join("c.mcap");
-        let r = Recorder::start_with(&path, &[], probe, Duration::from_millis(20)).unwrap();
+        let r = Recorder::start(&path, &[], opts(probe)).unwrap();
         let sink = r.sink();
         for k in 0..10 {
             sink.emit(log(k));
@@ -484,7 +661,10 @@ mod tests {
         let n = sink.take_notice().unwrap();
         assert!(n.starts_with("Recording stopped: only 40 MB left") && n.contains("c.mcap"), "{n}");
         sink.emit(log(99)); // after the stop: dropped, not written
-        assert_eq!(r.finish().unwrap(), 10);
+        let done = r.finish();
+        assert_eq!(done.messages, 10);
+        assert!(done.finished);
+        assert_eq!(done.dropped_after_failure, 1);
         let back = read_messages(&path).unwrap();
         assert_eq!(back.len(), 10, "every record before the stop is in the finished file");
         let _ = std::fs::remove_dir_all(&dir);
@@ -494,5 +674,84 @@ mod tests {
     fn free_space_is_read_for_a_file_to_be() {
         let free = free_bytes(&std::env::temp_dir().join("not-yet-there.mcap")).unwrap();
         assert!(free > 0);
+    }
+
+    #[test]
+    fn a_write_that_fails_says_why_at_once_counts_what_follows_and_keeps_what_was_written() {
+        let dir = std::env::temp_dir().join(format!("dissector-fill-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("f.mcap");
+        let r = Recorder::start(
+            &path,
+            &[],
+            RecordOptions {
+                fail_after_bytes: Some(200_000),
+                ..RecordOptions::new(Instant::now())
+            },
+        )
+        .unwrap();
+        let sink = r.sink();
+        // about 60 bytes a record compressed: the disk fills within seconds' worth
+        let mut k = 0;
+        let notice = loop {
+            for _ in 0..2000 {
+                sink.emit(Record::Log(LogRecord {
+                    t_us: k,
+                    severity: "Info".into(),
+                    text: format!("line {k} {}", k.wrapping_mul(0x9E37_79B9_7F4A_7C15)),
+                }));
+                k += 1;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+            if let Some(n) = sink.take_notice() {
+                break n;
+            }
+            assert!(k < 2_000_000, "never failed");
+        };
+        assert!(notice.starts_with("Recording failed: the disk is full: "), "{notice}");
+        assert!(notice.contains("f.mcap"), "{notice}");
+        for _ in 0..10 {
+            sink.emit(log(k));
+        }
+        let done = r.finish();
+        assert!(done.failure.as_deref().unwrap().starts_with("the disk is full"), "{done:?}");
+        assert!(!done.finished);
+        assert!(done.dropped_after_failure >= 10, "{done:?}");
+        // what was flushed before is there, in order, and said to be cut short
+        let back = crate::session::read::read_recording(&path).unwrap();
+        assert!(back.messages.len() > 100, "{}", back.messages.len());
+        assert!(back.damage.cut_short);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn an_existing_file_is_refused_without_overwrite_and_times_are_utc() {
+        let dir = std::env::temp_dir().join(format!("dissector-exists-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("e.mcap");
+        std::fs::write(&path, b"precious").unwrap();
+        let e = Recorder::start(&path, &[], RecordOptions::new(Instant::now())).err().unwrap();
+        assert!(e.to_string().contains("--overwrite"), "{e}");
+        assert_eq!(std::fs::read(&path).unwrap(), b"precious");
+        let start = Instant::now();
+        let opts = RecordOptions {
+            overwrite: true,
+            ..RecordOptions::new(start)
+        };
+        let epoch = opts.clock_epoch_unix_ns;
+        let r = Recorder::start(&path, &[("unit_serial", "X".into())], opts).unwrap();
+        r.sink().emit(log(2_000_000));
+        assert!(r.finish().finished);
+        let back = crate::session::read::read_recording(&path).unwrap();
+        assert!(!back.damage.any(), "{:?}", back.damage);
+        let (_, t_ns, _) = &back.messages[0];
+        assert_eq!(*t_ns, epoch + 2_000_000_000);
+        // after 2026-01-01 in UTC, nanoseconds
+        assert!(*t_ns > 1_767_225_600_000_000_000, "{t_ns}");
+        assert_eq!(back.clock_epoch_unix_ns(), epoch);
+        assert_eq!(back.metadata["unit_serial"], "X");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

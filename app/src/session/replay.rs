@@ -8,7 +8,7 @@ use crate::control::contract::{
     Severity, Snapshot,
 };
 use crate::control::records::ik_status_from_name;
-use crate::session::read::read_messages;
+use crate::session::read::read_recording;
 use dissector_core::{IkStatus, Joints};
 use dissector_device::link::LinkState;
 use dissector_device::supervisor::DeviceSnapshot;
@@ -38,6 +38,8 @@ pub struct Recording {
     pub ticks: Vec<Tick>,
     pub log: Vec<LogLine>,
     pub unit_serial: Option<String>,
+    /// What of the file was lost, in words, when it is damaged.
+    pub damage: Option<String>,
 }
 
 /// Joints of a recorded tick, if they are joints the model takes (a
@@ -55,8 +57,13 @@ impl Recording {
     /// Not readable, not MCAP, or no tick in it.
     pub fn load(path: &Path) -> Result<Self, String> {
         let mut rec = Recording::default();
-        for (topic, log_time, v) in read_messages(path)? {
-            let t_us = v["t_us"].as_u64().unwrap_or(log_time / 1000);
+        let file = read_recording(path)?;
+        let epoch_ns = file.clock_epoch_unix_ns();
+        if file.damage.any() {
+            rec.damage = Some(file.damage.sentence(epoch_ns));
+        }
+        for (topic, log_time, v) in file.messages {
+            let t_us = v["t_us"].as_u64().unwrap_or(log_time.saturating_sub(epoch_ns) / 1000);
             match topic.as_str() {
                 "/control/tick" => rec.ticks.push(Tick {
                     t_us,
@@ -265,5 +272,8 @@ impl Playback for ReplayControl {
     }
     fn model_track(&self) -> Vec<dissector_core::validation::TimedPoint> {
         self.rec.model_track(&dissector_core::Robot::default())
+    }
+    fn damage(&self) -> Option<String> {
+        self.rec.damage.clone()
     }
 }

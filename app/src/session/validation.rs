@@ -13,35 +13,59 @@ use nalgebra::Point3;
 use serde_json::json;
 use std::path::Path;
 
-/// The model's tip track from a recording: FK of the measured joints (the
-/// commanded ones where nothing was measured) at every recorded tick. A
-/// recording cut short is read up to where it ends.
+/// The model's tip track from a recording, with what the file says of its
+/// clock and its damage.
+#[derive(Debug, Clone)]
+pub struct ModelTrack {
+    /// FK of the measured joints (the commanded ones where nothing was
+    /// measured) at every recorded tick, in session seconds (the console
+    /// clock).
+    pub points: Vec<TimedPoint>,
+    /// The Unix time of the console clock's zero, seconds (0 when the
+    /// recording does not say).
+    pub clock_epoch_unix_s: f64,
+    pub damage: crate::session::read::Damage,
+}
+
+/// [`ModelTrack`] of the recording at `path`. A damaged recording is read
+/// around its damage; the damage is in the result.
 ///
 /// # Errors
 /// The file cannot be read or holds no tick.
-pub fn model_track(path: &Path, robot: &Robot) -> Result<Vec<TimedPoint>, String> {
-    let mut out = Vec::new();
-    for (topic, log_time, v) in crate::session::read::read_messages(path)? {
+pub fn model_track(path: &Path, robot: &Robot) -> Result<ModelTrack, String> {
+    let file = crate::session::read::read_recording(path)?;
+    let mut points = Vec::new();
+    for (topic, log_time, v) in &file.messages {
         if topic != "/control/tick" {
             continue;
         }
         let Some(j) = v.get("measured").filter(|m| m.is_object()).or_else(|| v.get("commanded")) else {
             continue;
         };
+        // session seconds: the message's own clock (log times are UTC)
+        let t_s = v
+            .get("t_us")
+            .and_then(serde_json::Value::as_u64)
+            .map_or(*log_time as f64 * 1e-9, |t| t as f64 * 1e-6);
         // joints the model takes (a crafted file may hold any number)
         if let Ok(j) = serde_json::from_value::<dissector_core::Joints>(j.clone())
             && j.first_outside_input_limit().is_none()
         {
-            out.push(TimedPoint {
-                t_s: log_time as f64 * 1e-9,
+            points.push(TimedPoint {
+                t_s,
                 p: robot.forward(&j).tip_in_base(),
             });
         }
     }
-    if out.is_empty() {
+    if points.is_empty() {
         return Err(format!("{}: no control ticks with joints", path.display()));
     }
-    Ok(out)
+    points.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+    Ok(ModelTrack {
+        points,
+        clock_epoch_unix_s: file.clock_epoch_unix_ns() as f64 * 1e-9,
+        damage: file.damage,
+    })
 }
 
 /// Tracker samples from CSV text: a header naming the columns (timestamp or
@@ -103,11 +127,11 @@ pub fn parse_tracker(name: &str, text: &str) -> Result<(Vec<TimedPoint>, usize),
             ));
         }
         for (axis, v) in [("x", x), ("y", y), ("z", z)] {
-            if !(v.is_finite() && v.abs() <= dissector_core::INPUT_LIMIT) {
+            if !(v.is_finite() && v.abs() <= TRACKER_COORD_LIMIT_MM) {
                 return Err(format!(
                     "{name}: line {n}: {axis} = {} mm is beyond any tracker's reach (allowed ±{} mm)",
                     crate::limits::number(v),
-                    dissector_core::INPUT_LIMIT
+                    crate::limits::number(TRACKER_COORD_LIMIT_MM)
                 ));
             }
         }
@@ -129,6 +153,11 @@ pub fn parse_tracker(name: &str, text: &str) -> Result<(Vec<TimedPoint>, usize),
     }
     Ok((out, skipped))
 }
+
+/// The largest tracker coordinate taken, mm (10 km): anything a tracker
+/// writes, a glitch included (the validation reports it as an outlier);
+/// beyond it a number is not a measurement.
+pub const TRACKER_COORD_LIMIT_MM: f64 = 1.0e7;
 
 /// The largest tracker time taken (s): Unix time until the year 2286.
 pub const TRACKER_TIME_LIMIT_S: f64 = 1.0e10;
@@ -163,6 +192,12 @@ pub fn report_json(v: &Validation) -> serde_json::Value {
         },
         "rmse_mm": v.rmse_mm,
         "max_mm": v.max_mm,
+        "samples_used": v.pairs,
+        "tracker_samples": v.tracker_samples,
+        "paired": v.paired,
+        "overlap": { "tracker_pct": v.tracker_share_pct, "session_pct": v.model_share_pct },
+        "outliers": { "count": v.outliers, "worst_mm": v.worst_outlier_mm, "kept": v.outliers_kept },
+        "runner_up_minimum": v.runner_up.map(|(s, mm)| json!({ "offset_s": s, "rmse_mm": mm })),
         "by_bending_plane": v.by_plane.iter().map(|p| json!({
             "plane_deg": p.plane_deg,
             "pairs": p.pairs,
@@ -190,10 +225,15 @@ mod tests {
     #[test]
     fn ndi_style_csv_with_missing_rows() {
         let text = "Timestamp,Tx,Ty,Tz,Quality\n0.00,1,2,3,0.1\n0.02,Missing,,,\n0.01,4,5,6,0.2\n";
+        // times that go back are refused, naming the line (not sorted: a
+        // tracker file out of order is a file to look at)
+        let e = parse_tracker("t.csv", text).unwrap_err();
+        assert!(e.contains("line 4") && e.contains("not after"), "{e}");
+        let text = "Timestamp,Tx,Ty,Tz,Quality\n0.00,1,2,3,0.1\n0.01,Missing,,,\n0.02,4,5,6,0.2\n";
         let (v, skipped) = parse_tracker("t.csv", text).unwrap();
         assert_eq!(skipped, 1);
         assert_eq!(v.len(), 2);
-        assert_eq!(v[1].p, Point3::new(4.0, 5.0, 6.0), "sorted by time");
+        assert_eq!(v[1].p, Point3::new(4.0, 5.0, 6.0));
         assert!(
             parse_tracker("t.csv", "a,b,c\n1,2,3\n")
                 .unwrap_err()

@@ -266,6 +266,16 @@ impl ConsoleApp {
         if let Some(r) = self.control.replay() {
             ui.heading("Replay");
             ui.label(RichText::new("A recorded session: nothing is sent to any unit.").color(AMBER));
+            if let Some(d) = r.damage() {
+                // the banner of a damaged file: what was lost and when
+                egui::Frame::new().fill(RED).inner_margin(6.0).show(ui, |ui| {
+                    ui.label(
+                        RichText::new(format!("RECORDING DAMAGED — {d}"))
+                            .color(egui::Color32::WHITE)
+                            .strong(),
+                    );
+                });
+            }
             let (a, b) = r.span_us();
             ui.horizontal(|ui| {
                 let label = if r.playing() { "Pause" } else { "Play" };

@@ -44,4 +44,17 @@ with open(sys.argv[1], "rb") as f:
             out["summary_message_count"] = summary.statistics.message_count
     except Exception:
         pass
+# how the chunks are compressed, as the file's records say
+out["chunk_compression"] = []
+with open(sys.argv[1], "rb") as f:
+    try:
+        from mcap.stream_reader import StreamReader
+        from mcap.records import Chunk
+        seen = set()
+        for r in StreamReader(f, skip_magic=False, emit_chunks=True).records:
+            if isinstance(r, Chunk):
+                seen.add(r.compression)
+        out["chunk_compression"] = sorted(seen)
+    except Exception:
+        pass
 print(json.dumps(out))

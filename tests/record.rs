@@ -71,6 +71,12 @@ fn a_headless_demo_recording_reads_back_with_every_channel() {
         "every message written is read"
     );
     assert_eq!(r["metadata"]["session"]["unit_serial"], "SIM-DEMO");
+    // zstd chunks, and log times in UTC nanoseconds (after 2026-01-01)
+    assert_eq!(r["chunk_compression"], serde_json::json!(["zstd"]), "{r}");
+    let first_ns = ch["/control/tick"]["first_ns"].as_u64().unwrap();
+    assert!(first_ns > 1_767_225_600_000_000_000, "{first_ns}");
+    let epoch: u64 = r["metadata"]["session"]["clock_epoch_unix_ns"].as_str().unwrap().parse().unwrap();
+    assert!(first_ns >= epoch && first_ns - epoch < 120_000_000_000, "{first_ns} {epoch}");
     // the second half is in tip mode: those ticks carry the IK's status and
     // timing, the segment-mode ones none
     let ticks: Vec<serde_json::Value> = dissector_console::session::read::read_messages(&path)
@@ -117,7 +123,9 @@ fn a_recorder_killed_mid_session_leaves_a_readable_file_missing_at_most_a_second
     child.wait().unwrap();
     let r = read(&path);
     let tick = &r["channels"]["/control/tick"];
-    let last_s = tick["last_ns"].as_f64().unwrap() * 1e-9;
+    // log times are UTC: the console's clock is their distance from its epoch
+    let epoch: u64 = r["metadata"]["session"]["clock_epoch_unix_ns"].as_str().unwrap().parse().unwrap();
+    let last_s = (tick["last_ns"].as_u64().unwrap() - epoch) as f64 * 1e-9;
     // the console's clock starts a little after the process
     assert!(
         last_s >= alive.as_secs_f64() - 1.0 - 0.3,
@@ -206,5 +214,146 @@ fn a_display_that_vanishes_ends_the_session_with_its_recording_finished() {
     assert!(r["error"].is_null(), "{r}");
     assert_eq!(r["summary_message_count"].as_u64(), Some(written), "{r}");
     assert!(written > 1000, "the session ran: {written} messages");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Damage a lab meets, each made to a finished recording: the replay says
+/// what was lost, `validate` refuses the file (and reports the loss), and
+/// no value of the damaged region is used: every tick read is a tick of the
+/// intact file.
+#[test]
+fn damaged_recordings_report_their_loss_and_use_no_damaged_value() {
+    use dissector_console::session::read::read_recording;
+    use dissector_console::session::replay::Recording;
+    let dir = tmp("damage");
+    let good = dir.join("good.mcap");
+    let out = Command::new(bin())
+        .args(["demo", "--headless", "--seconds", "3", "--record"])
+        .arg(&good)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let bytes = std::fs::read(&good).unwrap();
+    let intact = read_recording(&good).unwrap();
+    assert!(!intact.damage.any(), "{:?}", intact.damage);
+    let ticks_of = |r: &dissector_console::session::read::RecordingFile| -> Vec<String> {
+        r.messages
+            .iter()
+            .filter(|m| m.0 == "/control/tick")
+            .map(|m| m.2.to_string())
+            .collect()
+    };
+    let known: std::collections::HashSet<String> = ticks_of(&intact).into_iter().collect();
+    // the chunks: opcode 0x06 records at the top level
+    let mut chunks = Vec::new();
+    let mut at = 8;
+    while at + 9 <= bytes.len() {
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+        if bytes[at] == 0x06 {
+            chunks.push((at, len));
+        }
+        if bytes[at] == 0x0f {
+            break;
+        }
+        at += 9 + len;
+    }
+    assert!(chunks.len() >= 4, "{} chunks", chunks.len());
+    let (mid, mid_len) = chunks[chunks.len() / 2];
+    let mut cases: Vec<(&str, Vec<u8>)> = Vec::new();
+    let mut b = bytes.clone();
+    b[mid + 1..mid + 9].copy_from_slice(&((mid_len as u64) * 3 + 17).to_le_bytes());
+    cases.push(("a chunk length changed", b));
+    let mut b = bytes.clone();
+    let z = mid + 9 + mid_len / 3;
+    b[z..(z + 4096).min(bytes.len())].fill(0);
+    cases.push(("a zeroed 4 KiB block", b));
+    let mut b = bytes.clone();
+    for x in &mut b[mid + 9 + 40..mid + 9 + 60] {
+        *x ^= 0xff;
+    }
+    cases.push(("flipped bytes inside a chunk", b));
+    cases.push(("a truncated tail", bytes[..bytes.len() * 2 / 3].to_vec()));
+    let tracker = dir.join("t.csv");
+    let mut csv = String::from("timestamp,x,y,z\n");
+    for k in 0..100 {
+        csv.push_str(&format!("{},{},0,40\n", 0.03 * f64::from(k), k));
+    }
+    std::fs::write(&tracker, csv).unwrap();
+    for (what, b) in cases {
+        let p = dir.join("bad.mcap");
+        std::fs::write(&p, &b).unwrap();
+        let r = read_recording(&p).unwrap();
+        assert!(r.damage.any(), "{what}: read as intact");
+        for t in ticks_of(&r) {
+            assert!(known.contains(&t), "{what}: a tick that is not in the intact file: {t}");
+        }
+        // (a changed chunk length loses nothing: the chunk index finds the
+        // chunks it ran over)
+        assert!(ticks_of(&r).len() <= known.len(), "{what}");
+        // the replay's banner
+        let rec = Recording::load(&p).unwrap();
+        let said = rec.damage.clone().unwrap_or_default();
+        assert!(said.starts_with("damaged: "), "{what}: {said}");
+        eprintln!("{what}: {said}");
+        // validate refuses it, saying so
+        let out = Command::new(bin())
+            .args(["validate", "--recording"])
+            .arg(&p)
+            .arg("--tracker")
+            .arg(&tracker)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(1), "{what}");
+        let doc: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(doc["recording"]["damaged"], true, "{what}: {doc}");
+        assert!(String::from_utf8_lossy(&out.stderr).contains("damaged"), "{what}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A disk that fills up under a headless session: the JSON and the exit
+/// status say so, the file holds what was written before.
+#[test]
+fn a_disk_filling_up_is_said_and_what_was_written_is_kept() {
+    let dir = tmp("full-disk");
+    let path = dir.join("f.mcap");
+    let out = Command::new(bin())
+        .args([
+            "demo",
+            "--headless",
+            "--seconds",
+            "4",
+            "--fail-record-after-bytes",
+            "150000",
+            "--record",
+        ])
+        .arg(&path)
+        .output()
+        .unwrap();
+    let doc: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_ne!(out.status.code(), Some(0), "{doc}");
+    let rec = &doc["recording"];
+    assert!(rec["error"].as_str().unwrap().starts_with("the disk is full"), "{doc}");
+    assert_eq!(rec["finished"], false);
+    assert!(rec["dropped"].as_u64().unwrap() > 100, "{doc}");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("the disk is full"));
+    // the loop's log said it at once (not only at the end)
+    let warned = doc["warnings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|w| w.as_str().unwrap().contains("Recording failed"));
+    assert!(warned, "{doc}");
+    let back = dissector_console::session::read::read_recording(&path).unwrap();
+    assert!(back.messages.len() > 500, "{}", back.messages.len());
+    assert!(back.damage.cut_short);
+    // a second session does not write over it
+    let again = Command::new(bin())
+        .args(["demo", "--headless", "--seconds", "0.2", "--record"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert_eq!(again.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&again.stderr).contains("--overwrite"));
     let _ = std::fs::remove_dir_all(&dir);
 }

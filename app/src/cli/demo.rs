@@ -301,7 +301,6 @@ pub fn run(args: DemoArgs) -> ExitCode {
     let mut recording_failed = false;
     let recording = recorder.map(|r| {
         let path = r.path().display().to_string();
-        let sink_dropped = r.sink().dropped();
         let done = r.finish();
         if let Some(why) = &done.failure {
             recording_failed = true;
@@ -310,8 +309,7 @@ pub fn run(args: DemoArgs) -> ExitCode {
         json!({
             "path": path,
             "messages": done.messages,
-            "dropped": sink_dropped.max(done.dropped_after_failure),
-            "dropped_after_failure": done.dropped_after_failure,
+            "dropped": done.dropped,
             "finished": done.finished,
             "error": done.failure,
         })

@@ -273,7 +273,7 @@ pub fn run(opts: Options) -> ExitCode {
             None => eprintln!("dissector-console: {} messages recorded in {path}", done.messages),
             Some(why) => eprintln!(
                 "dissector-console: the recording {path} failed: {why}; {} messages were written before, {} records were not",
-                done.messages, done.dropped_after_failure
+                done.messages, done.dropped
             ),
         }
     }

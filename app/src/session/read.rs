@@ -64,12 +64,13 @@ impl Damage {
             parts.push(format!("{n} messages lost"));
         }
         for r in self.regions.iter().take(5) {
+            let s = |t: u64| t.saturating_sub(t0_ns) as f64 * 1e-9;
             let when = r.span_ns.map_or(String::new(), |(a, b)| {
-                format!(
-                    ", {:.2}-{:.2} s",
-                    a.saturating_sub(t0_ns) as f64 * 1e-9,
-                    b.saturating_sub(t0_ns) as f64 * 1e-9
-                )
+                if a == b {
+                    format!(", from {:.2} s", s(a))
+                } else {
+                    format!(", {:.2}-{:.2} s", s(a), s(b))
+                }
             });
             parts.push(format!("{} bytes at byte {} ({}{when})", r.bytes, r.offset, r.why));
         }
@@ -266,7 +267,21 @@ fn chunk(body: &[u8]) -> Option<Chunk> {
 struct Summary {
     data_end: usize,
     chunk_starts: Vec<usize>,
+    /// Each chunk's (start offset, end offset, first and last log time).
+    chunk_spans: Vec<(usize, usize, u64, u64)>,
     message_count: Option<u64>,
+}
+
+impl Summary {
+    /// The log times of the chunks that lie within `from..to` in part.
+    fn span_of(&self, from: usize, to: usize) -> Option<(u64, u64)> {
+        self.chunk_spans
+            .iter()
+            .filter(|(start, end, _, _)| *start < to && *end > from)
+            .fold(None, |acc, &(_, _, a, b)| {
+                Some(acc.map_or((a, b), |(x, y): (u64, u64)| (x.min(a), y.max(b))))
+            })
+    }
 }
 
 fn summary(b: &[u8]) -> Option<Summary> {
@@ -290,14 +305,18 @@ fn summary(b: &[u8]) -> Option<Summary> {
         return None;
     }
     let mut chunk_starts = Vec::new();
+    let mut chunk_spans = Vec::new();
     let mut message_count = None;
     let mut at = summary_start;
     while let Some((op, body, next)) = record_at(b, at, footer_at) {
         let mut r = Body::new(body);
         match op {
             OP_CHUNK_INDEX => {
-                let (_, _) = (r.u64()?, r.u64()?);
-                chunk_starts.push(usize::try_from(r.u64()?).ok()?);
+                let (t0, t1) = (r.u64()?, r.u64()?);
+                let start = usize::try_from(r.u64()?).ok()?;
+                let len = usize::try_from(r.u64()?).ok()?;
+                chunk_starts.push(start);
+                chunk_spans.push((start, start.saturating_add(len), t0, t1));
             }
             OP_STATISTICS => message_count = Some(r.u64()?),
             _ => {}
@@ -309,6 +328,7 @@ fn summary(b: &[u8]) -> Option<Summary> {
         // DataEnd is the record just before the summary
         data_end: summary_start,
         chunk_starts,
+        chunk_spans,
         message_count,
     })
 }
@@ -436,6 +456,18 @@ pub fn recording_of(name: &str, bytes: &[u8]) -> Result<RecordingFile, String> {
                     at = to;
                     continue;
                 }
+                // a chunk read well whose length runs over chunks the index
+                // lists after it: its length is damaged; go back to them
+                if let Some(&c) = summary.as_ref().and_then(|s| s.chunk_starts.iter().find(|&&c| c > at && c < next)) {
+                    out.damage.regions.push(DamagedRegion {
+                        offset: at as u64,
+                        bytes: (next - at) as u64,
+                        why: "a chunk's length runs over the chunks after it".into(),
+                        span_ns: None,
+                    });
+                    at = c;
+                    continue;
+                }
             }
             OP_DATA_END => {
                 ended = true;
@@ -448,6 +480,19 @@ pub fn recording_of(name: &str, bytes: &[u8]) -> Result<RecordingFile, String> {
             _ => take_record(op, body, &mut channels, &mut out),
         }
         at = next;
+    }
+    // what the summary's chunk index says each damaged region held; a lost
+    // tail runs from the last message read
+    let last_read = out.messages.iter().map(|m| m.1).max();
+    for r in &mut out.damage.regions {
+        if r.span_ns.is_none() {
+            let (from, to) = (r.offset as usize, (r.offset + r.bytes) as usize);
+            r.span_ns = match &summary {
+                Some(s) => s.span_of(from, to),
+                None if to >= end => last_read.map(|t| (t, t)),
+                None => None,
+            };
+        }
     }
     out.damage.cut_short = summary.is_none() && !ended;
     // a file whose summary holds but whose data ends early has lost its end

@@ -298,9 +298,9 @@ impl Seek for FillingFile {
 pub struct RecordSummary {
     /// Messages written.
     pub messages: u64,
-    /// Records not written after a write failure (also counted in the sink's
-    /// dropped count).
-    pub dropped_after_failure: u64,
+    /// Records not written: the queue full, or handed over after the
+    /// recording stopped (a full disk, a write failure).
+    pub dropped: u64,
     /// The write failure, in words.
     pub failure: Option<String>,
     /// Whether the file got its summary and footer (a finished file).
@@ -458,7 +458,7 @@ impl Recorder {
                 };
                 loop {
                     // free disk, every 5 s: warn once when low, stop before full
-                    if out.failure.is_none() && last_disk.elapsed() >= check_every {
+                    if last_disk.elapsed() >= check_every {
                         last_disk = Instant::now();
                         if let Ok(free) = free_bytes(&where_) {
                             if free < STOP_FREE_BYTES {
@@ -485,25 +485,22 @@ impl Recorder {
                         match rx.try_recv() {
                             Ok(r) => {
                                 any = true;
-                                if out.failure.is_some() {
-                                    // after a failure: counted, not written
-                                    out.dropped_after_failure += 1;
-                                    dropped_here.fetch_add(1, Ordering::Relaxed);
-                                } else if let Err(e) = write_all(&mut w, &ids, &mut seq, epoch_ns, &r) {
+                                if let Err(e) = write_all(&mut w, &ids, &mut seq, epoch_ns, &r) {
+                                    // said at once; the file holds what was
+                                    // written before; the thread ends, so
+                                    // every record handed over from now on
+                                    // is counted as dropped by the sink
                                     failed(&e, &mut out);
-                                    out.dropped_after_failure += 1;
                                     dropped_here.fetch_add(1, Ordering::Relaxed);
-                                } else {
-                                    out.messages += 1;
+                                    return out;
                                 }
+                                out.messages += 1;
                             }
                             Err(std::sync::mpsc::TryRecvError::Empty) => break,
                             Err(std::sync::mpsc::TryRecvError::Disconnected) => {
-                                if out.failure.is_none() {
-                                    match w.finish() {
-                                        Ok(_) => out.finished = true,
-                                        Err(e) => failed(&e, &mut out),
-                                    }
+                                match w.finish() {
+                                    Ok(_) => out.finished = true,
+                                    Err(e) => failed(&e, &mut out),
                                 }
                                 return out;
                             }
@@ -512,29 +509,21 @@ impl Recorder {
                     if !any {
                         std::thread::sleep(POLL_EVERY);
                     }
-                    if out.failure.is_none() && last_flush.elapsed() >= FLUSH_EVERY {
+                    if last_flush.elapsed() >= FLUSH_EVERY {
                         if let Err(e) = w.flush() {
                             failed(&e, &mut out);
+                            return out;
                         }
                         last_flush = Instant::now();
                     }
                 }
-                // stopped for the disk: finished, what follows counted
-                if let Err(e) = w.finish() {
-                    failed(&e, &mut out);
-                } else {
-                    out.finished = true;
+                // stopped for the disk: finished; what follows is counted
+                // as dropped by the sink (the receiver is gone)
+                match w.finish() {
+                    Ok(_) => out.finished = true,
+                    Err(e) => failed(&e, &mut out),
                 }
-                loop {
-                    match rx.try_recv() {
-                        Ok(_) => {
-                            out.dropped_after_failure += 1;
-                            dropped_here.fetch_add(1, Ordering::Relaxed);
-                        }
-                        Err(std::sync::mpsc::TryRecvError::Empty) => std::thread::sleep(POLL_EVERY),
-                        Err(std::sync::mpsc::TryRecvError::Disconnected) => return out,
-                    }
-                }
+                out
             })
             .map_err(|e| RecordError::Create {
                 path: path.display().to_string(),
@@ -563,13 +552,15 @@ impl Recorder {
     /// recorder did.
     #[must_use]
     pub fn finish(mut self) -> RecordSummary {
-        self.sink = None;
-        self.thread.take().map_or_else(RecordSummary::default, |t| {
+        let dropped = self.sink.take().map(|s| s.dropped);
+        let mut out = self.thread.take().map_or_else(RecordSummary::default, |t| {
             t.join().unwrap_or_else(|_| RecordSummary {
                 failure: Some("the recorder thread panicked".into()),
                 ..RecordSummary::default()
             })
-        })
+        });
+        out.dropped = dropped.map_or(0, |d| d.load(Ordering::Relaxed));
+        out
     }
 }
 
@@ -664,7 +655,7 @@ mod tests {
         let done = r.finish();
         assert_eq!(done.messages, 10);
         assert!(done.finished);
-        assert_eq!(done.dropped_after_failure, 1);
+        assert_eq!(done.dropped, 1);
         let back = read_messages(&path).unwrap();
         assert_eq!(back.len(), 10, "every record before the stop is in the finished file");
         let _ = std::fs::remove_dir_all(&dir);
@@ -717,7 +708,7 @@ mod tests {
         let done = r.finish();
         assert!(done.failure.as_deref().unwrap().starts_with("the disk is full"), "{done:?}");
         assert!(!done.finished);
-        assert!(done.dropped_after_failure >= 10, "{done:?}");
+        assert!(done.dropped >= 10, "{done:?}");
         // what was flushed before is there, in order, and said to be cut short
         let back = crate::session::read::read_recording(&path).unwrap();
         assert!(back.messages.len() > 100, "{}", back.messages.len());

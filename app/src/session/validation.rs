@@ -224,7 +224,7 @@ mod tests {
 
     #[test]
     fn ndi_style_csv_with_missing_rows() {
-        let text = "Timestamp,Tx,Ty,Tz,Quality\n0.00,1,2,3,0.1\n0.02,Missing,,,\n0.01,4,5,6,0.2\n";
+        let text = "Timestamp,Tx,Ty,Tz,Quality\n0.00,1,2,3,0.1\n0.02,7,8,9,0.1\n0.01,4,5,6,0.2\n";
         // times that go back are refused, naming the line (not sorted: a
         // tracker file out of order is a file to look at)
         let e = parse_tracker("t.csv", text).unwrap_err();

@@ -3,6 +3,7 @@
 //! tip against a tracker over it. Imports only the control loop's contract
 //! (`control::contract`, `control::records`), never the loop itself.
 
+pub mod channels;
 pub mod read;
 pub mod record;
 pub mod replay;

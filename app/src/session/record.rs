@@ -8,112 +8,13 @@
 //! the named `recorder` thread writes them.
 
 use crate::control::records::{Record, RecordSink};
-use serde_json::json;
+use crate::session::channels::{channel, channels};
 use std::io::{BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
 use std::time::{Duration, Instant};
-
-/// The MCAP channel of each kind of record, in [`channels`] order.
-fn channel(r: &Record) -> usize {
-    match r {
-        Record::Tick(_) => 0,
-        Record::Input(_) => 1,
-        Record::Log(_) => 2,
-        Record::Fault(_) => 3,
-        Record::Stats(_) => 4,
-    }
-}
-
-/// (topic, schema name, JSON schema) of each channel, in [`channel`] order.
-fn channels() -> [(&'static str, &'static str, serde_json::Value); 5] {
-    let joints = json!({
-        "type": ["object", "null"],
-        "properties": {
-            "q_p": {"type": "number", "description": "proximal translation, mm"},
-            "d_p": {"type": "number", "description": "proximal pull, mm"},
-            "phi_p": {"type": "number", "description": "proximal rotation, rad"},
-            "q_d": {"type": "number", "description": "distal translation, mm"},
-            "d_d": {"type": "number", "description": "distal pull, mm"},
-            "phi_d": {"type": "number", "description": "distal rotation, rad"}
-        }
-    });
-    let counts = json!({"type": ["array", "null"], "items": {"type": "integer"}, "minItems": 6, "maxItems": 6});
-    let log = json!({
-        "type": "object",
-        "properties": {
-            "t_us": {"type": "integer"},
-            "severity": {"type": "string", "enum": ["Info", "Warning", "Error"]},
-            "text": {"type": "string"}
-        },
-        "required": ["t_us", "severity", "text"]
-    });
-    [
-        (
-            "/control/tick",
-            "dissector.ControlTick",
-            json!({
-                "type": "object",
-                "properties": {
-                    "t_us": {"type": "integer", "description": "console clock, microseconds"},
-                    "mode": {"type": "string", "enum": ["segment", "tip"]},
-                    "segment": {"type": "string", "enum": ["proximal", "distal"]},
-                    "deadman": {"type": "boolean"},
-                    "enabled": {"type": "boolean"},
-                    "estop": {"type": "boolean"},
-                    "commanded": joints,
-                    "measured": joints,
-                    "motor_targets": counts,
-                    "magnetic_counts": counts,
-                    "ik_status": {"type": ["string", "null"]},
-                    "ik_us": {"type": ["number", "null"], "description": "wall time of the inverse solve, microseconds"},
-                    "ik_iterations": {"type": ["integer", "null"], "description": "FK + Jacobian evaluations of the solve"},
-                    "out_of_reach": {"type": "boolean"},
-                    "work_us": {"type": "number"}
-                },
-                "required": ["t_us", "mode", "segment", "deadman", "enabled", "estop"]
-            }),
-        ),
-        (
-            "/input",
-            "dissector.Input",
-            json!({
-                "type": "object",
-                "properties": {
-                    "t_us": {"type": "integer"},
-                    "source": {"type": "string"},
-                    "x": {"type": "number"}, "y": {"type": "number"},
-                    "advance": {"type": "number"}, "retract": {"type": "number"},
-                    "deadman": {"type": "boolean"}, "clutch": {"type": "boolean"},
-                    "segment": {"type": ["string", "null"], "enum": ["proximal", "distal", null]},
-                    "toggle_segment": {"type": "boolean"}, "estop": {"type": "boolean"}
-                },
-                "required": ["t_us", "source", "x", "y", "deadman"]
-            }),
-        ),
-        ("/log", "dissector.Log", log.clone()),
-        ("/device/fault", "dissector.Fault", log),
-        (
-            "/control/stats",
-            "dissector.LoopStats",
-            json!({
-                "type": "object",
-                "properties": {
-                    "t_us": {"type": "integer"},
-                    "rate_hz": {"type": "number"},
-                    "jitter_p99_us": {"type": "number"},
-                    "overruns": {"type": "integer"},
-                    "late_ticks": {"type": "integer"},
-                    "latency_p99_us": {"type": "number"},
-                    "work_p99_us": {"type": "number"}
-                },
-                "required": ["t_us", "rate_hz"]
-            }),
-        ),
-    ]
-}
 
 /// Where records go: cheap to clone, never blocks.
 #[derive(Debug, Clone)]

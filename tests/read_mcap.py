@@ -26,6 +26,16 @@ with open(sys.argv[1], "rb") as f:
             c["last_ns"] = message.log_time
             if c["count"] == 1:
                 json.loads(message.data)  # the payload is JSON
+            if schema is not None and schema.name == "foxglove.CompressedImage":
+                import base64
+                img = json.loads(message.data)
+                jpeg = base64.b64decode(img["data"])
+                c.setdefault("jpeg_ok", 0)
+                c.setdefault("format", img.get("format"))
+                c.setdefault("has_timestamp", "sec" in img.get("timestamp", {}) and "nsec" in img.get("timestamp", {}))
+                # a JPEG: SOI at the start, EOI at the end, and a frame header
+                if jpeg[:2] == b"\xff\xd8" and jpeg[-2:] == b"\xff\xd9" and (b"\xff\xc0" in jpeg or b"\xff\xc2" in jpeg):
+                    c["jpeg_ok"] += 1
     except Exception as e:  # a truncated tail
         out["error"] = f"{type(e).__name__}: {e}"
 with open(sys.argv[1], "rb") as f:

@@ -357,3 +357,61 @@ fn a_disk_filling_up_is_said_and_what_was_written_is_kept() {
     assert!(String::from_utf8_lossy(&again.stderr).contains("--overwrite"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The window console records the endoscope panel's images beside the
+/// ticks: Foxglove's `CompressedImage`, JPEG, on the same UTC timeline, read
+/// by the independent reader; the replay finds them at its position.
+#[cfg(target_os = "linux")]
+#[test]
+fn the_window_console_records_the_endoscope_video_beside_the_ticks() {
+    let dir = tmp("video");
+    let runtime = dir.join("xdg");
+    std::fs::create_dir_all(&runtime).unwrap();
+    let script = format!(
+        "'{}' --demo --record-dir '{}' & P=$!; sleep 14; kill -TERM $P; wait $P; echo \"exit=$?\"",
+        bin(),
+        dir.display()
+    );
+    let out = Command::new("xvfb-run")
+        .args(["-a", "-s", "-screen 0 1280x800x24 -nolisten tcp", "sh", "-c", &script])
+        .env("XDG_RUNTIME_DIR", &runtime)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("exit=0"), "{stdout} {}", String::from_utf8_lossy(&out.stderr));
+    let file = std::fs::read_dir(&dir)
+        .unwrap()
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .find(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .expect("a recording");
+    let r = read(&file);
+    let img = &r["channels"]["/endoscope/image"];
+    assert_eq!(img["schema"], "foxglove.CompressedImage", "{r}");
+    assert_eq!(img["encoding"], "json");
+    assert_eq!(img["format"], "jpeg");
+    assert_eq!(img["has_timestamp"], true);
+    let n = img["count"].as_u64().unwrap();
+    assert!(n >= 5, "{n} images: {r}");
+    assert_eq!(img["jpeg_ok"].as_u64().unwrap(), n, "every image decodes as JPEG: {r}");
+    assert_eq!(img["monotonic"], true);
+    // on the ticks' timeline, inside the session
+    let tick = &r["channels"]["/control/tick"];
+    let (t0, t1) = (tick["first_ns"].as_u64().unwrap(), tick["last_ns"].as_u64().unwrap());
+    let (i0, i1) = (img["first_ns"].as_u64().unwrap(), img["last_ns"].as_u64().unwrap());
+    assert!(
+        t0 <= i0 && i1 <= t1 + 1_000_000_000 && i0 < i1,
+        "ticks {t0}..{t1}, images {i0}..{i1}"
+    );
+    // the replay shows them at its position
+    let rec = dissector_console::session::replay::Recording::load(&file).unwrap();
+    assert_eq!(rec.images.len() as u64, n);
+    let control = dissector_console::session::replay::ReplayControl::new(rec);
+    use dissector_console::control::contract::Playback;
+    let (a, b) = control.span_us();
+    let (k_late, late) = control.image_at(b).expect("an image by the end");
+    assert_eq!(k_late, n - 1);
+    assert_eq!(&late[..2], &[0xff, 0xd8]);
+    assert!(control.image_at(a).is_none_or(|(k, _)| k == 0));
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -285,6 +285,8 @@ pub trait Playback {
     fn model_track(&self) -> Vec<dissector_core::validation::TimedPoint>;
     /// What of the recording was lost, in words, when it is damaged.
     fn damage(&self) -> Option<String>;
+    /// The endoscope image recorded last at or before `t_us`: (its index, JPEG).
+    fn image_at(&self, t_us: u64) -> Option<(u64, std::sync::Arc<Vec<u8>>)>;
 }
 
 /// Something polled each tick for input (gamepad, wireless joystick).

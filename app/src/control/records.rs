@@ -24,6 +24,18 @@ pub enum Record {
     Fault(LogRecord),
     /// Loop figures, once a second.
     Stats(StatsRecord),
+    /// An image of the endoscope panel, JPEG (from the screen's video tap,
+    /// never from the control loop).
+    Image(ImageRecord),
+}
+
+/// One endoscope image as the panel showed it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ImageRecord {
+    pub t_us: u64,
+    /// JPEG bytes (written as Foxglove's `CompressedImage`, base64 in JSON).
+    #[serde(skip)]
+    pub jpeg: std::sync::Arc<Vec<u8>>,
 }
 
 impl Record {
@@ -35,6 +47,7 @@ impl Record {
             Record::Input(r) => r.t_us,
             Record::Log(r) | Record::Fault(r) => r.t_us,
             Record::Stats(r) => r.t_us,
+            Record::Image(r) => r.t_us,
         }
     }
 }

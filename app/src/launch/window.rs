@@ -226,6 +226,10 @@ pub fn run(opts: Options) -> ExitCode {
         }
     }
     let handle = realtime::spawn(controller, pollers, start);
+    // the endoscope panel's images into the same recording
+    let tap = recorder
+        .as_ref()
+        .and_then(|r| crate::session::video::VideoTap::start(Box::new(r.sink())).ok());
     let video = opts.device.video.clone();
     let title = if demo {
         "dissector-console — demo (simulated unit)".to_owned()
@@ -260,6 +264,9 @@ pub fn run(opts: Options) -> ExitCode {
             let mut app = ConsoleApp::with_video(Box::new(handle), robot, cc.wgpu_render_state.as_ref(), video, demo, clock);
             app.set_stop(stop);
             app.set_calibration_dir(calibration_dir);
+            if let Some(t) = tap {
+                app.set_video_tap(t);
+            }
             if frame_stats {
                 app.log_frame_stats();
             }

@@ -12,11 +12,18 @@ pub fn channel(r: &Record) -> usize {
         Record::Log(_) => 2,
         Record::Fault(_) => 3,
         Record::Stats(_) => 4,
+        Record::Image(_) => 5,
     }
 }
 
+/// How many channels a recording has.
+pub const CHANNELS: usize = 6;
+
+/// The endoscope video's topic.
+pub const IMAGE_TOPIC: &str = "/endoscope/image";
+
 /// (topic, schema name, JSON schema) of each channel, in [`channel`] order.
-pub fn channels() -> [(&'static str, &'static str, serde_json::Value); 5] {
+pub fn channels() -> [(&'static str, &'static str, serde_json::Value); CHANNELS] {
     let joints = json!({
         "type": ["object", "null"],
         "properties": {
@@ -98,6 +105,28 @@ pub fn channels() -> [(&'static str, &'static str, serde_json::Value); 5] {
                     "work_p99_us": {"type": "number"}
                 },
                 "required": ["t_us", "rate_hz"]
+            }),
+        ),
+        (
+            IMAGE_TOPIC,
+            // Foxglove's well-known schema, its fields as Foxglove documents
+            // them; in JSON the bytes field is base64
+            "foxglove.CompressedImage",
+            json!({
+                "title": "foxglove.CompressedImage",
+                "description": "A compressed image",
+                "type": "object",
+                "properties": {
+                    "timestamp": {
+                        "type": "object",
+                        "title": "time",
+                        "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}},
+                        "description": "Timestamp of image"
+                    },
+                    "frame_id": {"type": "string", "description": "Frame of reference for the image"},
+                    "data": {"type": "string", "contentEncoding": "base64", "description": "Compressed image data"},
+                    "format": {"type": "string", "description": "Image format: jpeg"}
+                }
             }),
         ),
     ]

@@ -8,3 +8,4 @@ pub mod read;
 pub mod record;
 pub mod replay;
 pub mod validation;
+pub mod video;

@@ -8,7 +8,7 @@
 //! the named `recorder` thread writes them.
 
 use crate::control::records::{Record, RecordSink};
-use crate::session::channels::{channel, channels};
+use crate::session::channels::{CHANNELS, channel, channels};
 use std::io::{BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -119,17 +119,29 @@ pub const FLUSH_EVERY: Duration = Duration::from_millis(500);
 
 fn write_all<W: Write + Seek>(
     w: &mut mcap::Writer<W>,
-    ids: &[u16; 5],
-    seq: &mut [u32; 5],
+    ids: &[u16; CHANNELS],
+    seq: &mut [u32; CHANNELS],
     epoch_ns: u64,
     r: &Record,
 ) -> Result<(), mcap::McapError> {
-    let data = serde_json::to_vec(r).unwrap_or_default();
     let ch = channel(r);
     seq[ch] += 1;
     // log and publish times in ns since the Unix epoch (UTC), as MCAP
     // readers expect: the console clock's zero plus the record's time
     let t_ns = epoch_ns.saturating_add(r.t_us().saturating_mul(1000));
+    let data = match r {
+        Record::Image(i) => {
+            use base64::Engine;
+            serde_json::to_vec(&serde_json::json!({
+                "timestamp": { "sec": t_ns / 1_000_000_000, "nsec": t_ns % 1_000_000_000 },
+                "frame_id": "endoscope",
+                "format": "jpeg",
+                "data": base64::engine::general_purpose::STANDARD.encode(i.jpeg.as_slice()),
+            }))
+        }
+        _ => serde_json::to_vec(r),
+    }
+    .unwrap_or_default();
     w.write_to_known_channel(
         &mcap::records::MessageHeader {
             channel_id: ids[ch],
@@ -307,7 +319,7 @@ impl Recorder {
             .chunk_size(Some(256 * 1024))
             .create(BufWriter::new(file))
             .map_err(werr)?;
-        let mut ids = [0u16; 5];
+        let mut ids = [0u16; CHANNELS];
         for (k, (topic, schema, json_schema)) in channels().into_iter().enumerate() {
             let bytes = serde_json::to_vec(&json_schema).unwrap_or_default();
             let sid = w.add_schema(schema, "jsonschema", &bytes).map_err(werr)?;
@@ -344,7 +356,7 @@ impl Recorder {
         let thread = std::thread::Builder::new()
             .name("recorder".into())
             .spawn(move || {
-                let mut seq = [0u32; 5];
+                let mut seq = [0u32; CHANNELS];
                 let mut out = RecordSummary::default();
                 let mut last_flush = Instant::now();
                 let mut last_disk = Instant::now();

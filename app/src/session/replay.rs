@@ -40,6 +40,8 @@ pub struct Recording {
     pub unit_serial: Option<String>,
     /// What of the file was lost, in words, when it is damaged.
     pub damage: Option<String>,
+    /// The endoscope video: (console clock µs, JPEG), in time order.
+    pub images: Vec<(u64, Arc<Vec<u8>>)>,
 }
 
 /// Joints of a recorded tick, if they are joints the model takes (a
@@ -81,6 +83,16 @@ impl Recording {
                     ik_status: v["ik_status"].as_str().and_then(ik_status_from_name),
                     out_of_reach: v["out_of_reach"].as_bool().unwrap_or(false),
                 }),
+                crate::session::channels::IMAGE_TOPIC => {
+                    use base64::Engine;
+                    let jpeg = v["data"]
+                        .as_str()
+                        .and_then(|d| base64::engine::general_purpose::STANDARD.decode(d).ok())
+                        .filter(|b| b.starts_with(&[0xff, 0xd8]));
+                    if let Some(jpeg) = jpeg {
+                        rec.images.push((log_time.saturating_sub(epoch_ns) / 1000, Arc::new(jpeg)));
+                    }
+                }
                 "/log" => rec.log.push(LogLine {
                     t_us,
                     severity: match v["severity"].as_str() {
@@ -95,6 +107,7 @@ impl Recording {
             }
         }
         rec.log.sort_by_key(|l| l.t_us);
+        rec.images.sort_by_key(|i| i.0);
         if rec.ticks.is_empty() {
             return Err(format!("{}: no control ticks to replay", path.display()));
         }
@@ -275,5 +288,9 @@ impl Playback for ReplayControl {
     }
     fn damage(&self) -> Option<String> {
         self.rec.damage.clone()
+    }
+    fn image_at(&self, t_us: u64) -> Option<(u64, Arc<Vec<u8>>)> {
+        let k = self.rec.images.partition_point(|i| i.0 <= t_us).checked_sub(1)?;
+        self.rec.images.get(k).map(|i| (k as u64, i.1.clone()))
     }
 }

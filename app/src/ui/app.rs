@@ -231,6 +231,9 @@ impl ConsoleApp {
             ui.scope_builder(egui::UiBuilder::new().max_rect(right), |ui| self.view3d.show(ui, &s));
             ui.scope_builder(egui::UiBuilder::new().max_rect(left), |ui| {
                 self.video.toolbar(ui);
+                // a replay shows the video it recorded, in step with its ticks
+                self.video
+                    .set_recorded(self.control.replay().and_then(|r| r.image_at(r.position_us())));
                 let video = egui::Rect::from_min_max(egui::pos2(left.left(), ui.min_rect().bottom() + 4.0), left.max);
                 self.video.show(ui, video, &s, &self.robot);
             });
@@ -255,6 +258,11 @@ impl ConsoleApp {
     /// SIGINT or SIGTERM closes the window as its close button would.
     pub fn set_stop(&mut self, stop: StopRequest) {
         self.stop = Some(stop);
+    }
+
+    /// Records the endoscope panel's images into the session's recording.
+    pub fn set_video_tap(&mut self, tap: crate::session::video::VideoTap) {
+        self.video.set_video_tap(tap);
     }
 
     /// Where the calibration wizard saves (`<dir>/<serial>.toml`).

@@ -91,6 +91,11 @@ pub struct VideoPanel {
     note: Option<(String, Instant)>,
     /// A snapshot being written off the UI thread.
     saving: Option<std::sync::mpsc::Receiver<Result<std::path::PathBuf, String>>>,
+    /// Where the panel's images go into the recording, when one runs.
+    tap: Option<crate::session::video::VideoTap>,
+    /// A replay's image at its position: (its index, JPEG), and the index shown.
+    recorded: Option<(u64, std::sync::Arc<Vec<u8>>)>,
+    recorded_shown: Option<(u64, [u32; 2])>,
 }
 
 const HUD_BG: Color32 = Color32::from_rgba_premultiplied(0, 0, 0, 170);
@@ -139,6 +144,9 @@ impl VideoPanel {
             cameras: Vec::new(),
             note: None,
             saving: None,
+            tap: None,
+            recorded: None,
+            recorded_shown: None,
         };
         p.select(source);
         p
@@ -315,6 +323,9 @@ impl VideoPanel {
 
     /// The texture to draw and its size in pixels, updated from the source.
     fn image(&mut self, ui: &egui::Ui, measured: Option<&Joints>, robot: &Robot) -> Option<Shown> {
+        if let Some((k, jpeg)) = self.recorded.clone() {
+            return self.recorded_image(ui, k, &jpeg);
+        }
         match self.source {
             Source::Simulated => {
                 let sim = self.sim.as_mut()?;
@@ -379,12 +390,57 @@ impl VideoPanel {
         }
     }
 
+    /// A replay's recorded image, decoded when it changes.
+    fn recorded_image(&mut self, ui: &egui::Ui, k: u64, jpeg: &[u8]) -> Option<Shown> {
+        if self.recorded_shown.is_none_or(|(shown, _)| shown != k) {
+            let img = image::load_from_memory_with_format(jpeg, image::ImageFormat::Jpeg).ok()?.to_rgba8();
+            let size = [img.width(), img.height()];
+            let c = egui::ColorImage::from_rgba_unmultiplied([size[0] as usize, size[1] as usize], img.as_raw());
+            match &mut self.texture {
+                Some(t) => t.set(c, egui::TextureOptions::LINEAR),
+                None => self.texture = Some(ui.ctx().load_texture("endoscope", c, egui::TextureOptions::LINEAR)),
+            }
+            self.recorded_shown = Some((k, size));
+        }
+        let size = self.recorded_shown.map_or([0, 0], |(_, s)| s);
+        self.texture.as_ref().map(|t| Shown::Texture {
+            id: t.id(),
+            size,
+            info: format!("Recorded endoscope video · {}×{} · image {k}", size[0], size[1]),
+        })
+    }
+
+    /// Records the panel's images into the session's recording.
+    pub fn set_video_tap(&mut self, tap: crate::session::video::VideoTap) {
+        self.tap = Some(tap);
+    }
+
+    /// A replay's recorded image to show in place of the source.
+    pub fn set_recorded(&mut self, frame: Option<(u64, std::sync::Arc<Vec<u8>>)>) {
+        self.recorded = frame;
+    }
+
+    /// Hands the image on screen to the recording when it wants one.
+    fn feed_tap(&mut self) {
+        let now = (self.clock)();
+        if self.recorded.is_none()
+            && self.tap.as_mut().is_some_and(|t| t.wants(now))
+            && let Some((w, h, px)) = self.current_pixels()
+            && let Some(t) = self.tap.as_mut()
+        {
+            t.offer(now, w, h, px);
+        }
+    }
+
     /// Draws the panel into `rect`.
     pub fn show(&mut self, ui: &mut egui::Ui, rect: egui::Rect, s: &Snapshot, robot: &Robot) {
         self.poll_saving();
         let painter = ui.painter_at(rect);
         let measured = s.device.measured.or(s.device.commanded);
         let image = self.image(ui, measured.as_ref(), robot);
+        if image.is_some() {
+            self.feed_tap();
+        }
         painter.rect_stroke(
             rect,
             4.0,

@@ -1,7 +1,7 @@
 //! The screen: the teleoperation window (`app`) and its panels and windows,
 //! one file each (`status`, `video_panel` with `endoscope`, `view3d` with
 //! `scene` and `scene_renderer`, `plots`, `calibration_window`,
-//! `validation_panel`, `homing_window`), with `gpu` and `style` shared by them. It sees the
+//! `validation_panel`, `homing_window`, `image_motion`), with `gpu` and `style` shared by them. It sees the
 //! control loop only through `control::contract` and sends it only
 //! intents; it imports `session` (validation), `unit` (calibration files),
 //! `config` and `video`, never the loop's internals or the command lines.
@@ -11,6 +11,7 @@ pub mod calibration_window;
 pub mod endoscope;
 pub mod gpu;
 pub mod homing_window;
+pub mod image_motion;
 pub mod plots;
 pub mod scene;
 pub mod scene_renderer;

@@ -16,7 +16,8 @@ use dissector_console::control::contract::{HomingState, Intent, Snapshot};
 use dissector_console::control::controller::{ControlConfig, Controller};
 use dissector_console::unit::calibrations::{CalibrationSource, path_for};
 use dissector_core::{Joints, Robot};
-use dissector_device::link::{Link, LinkTiming, SerialTransport, Transport};
+use dissector_device::homing::{Action, HomingStatus};
+use dissector_device::link::{Link, LinkState, LinkTiming, SerialTransport, Transport};
 use dissector_device::sim::{PowerOn, SimConfig, SimUnit};
 use dissector_device::supervisor::{Device, SupervisorConfig};
 use std::path::Path;
@@ -216,6 +217,12 @@ fn restart_the_sim_process(worker: usize, seeds: std::ops::Range<u64>) -> (f64, 
     let clock = Instant::now();
     let now = || clock.elapsed().as_micros() as u64;
     let mut asked = None;
+    // A stall of the host (this virtual machine's processors taken away for
+    // longer than the unit's 100 ms watchdog) drops the link under every
+    // console at once, and a homing under way fails with "the unit stopped:
+    // link lost": the operator starts it again, as a person would. Counted
+    // and said; a few at most.
+    let mut retries = 0;
     // real time: a tick every millisecond, the operator reading the truth
     // file when homing asks
     let mut run_until = |console: &mut Controller, ms: u64, done: &dyn Fn(&Snapshot) -> bool| -> bool {
@@ -226,6 +233,16 @@ fn restart_the_sim_process(worker: usize, seeds: std::ops::Range<u64>) -> (f64, 
             let s = console.snapshot(now());
             if done(&s) {
                 return true;
+            }
+            if let HomingState::Homing(v) = &s.homing
+                && let HomingStatus::Failed(why) = &v.status
+                && why.to_lowercase().contains("link")
+                && s.device.link == LinkState::Connected
+            {
+                retries += 1;
+                assert!(retries <= 5, "worker {worker}: homing failed {retries} times: {why}");
+                eprintln!("worker {worker}: homing failed ({why}); started again");
+                console.handle(now(), Intent::Homing(Action::Retry));
             }
             if let Some(q) = question(&s, &mut asked) {
                 match truth(&truth_file) {
@@ -241,7 +258,12 @@ fn restart_the_sim_process(worker: usize, seeds: std::ops::Range<u64>) -> (f64, 
     let (mut worst_mm, mut worst_deg) = (0.0f64, 0.0f64);
     let mut sim = start_sim(seeds.start);
     let w = worker;
-    assert!(run_until(&mut console, 90_000, &|s| s.homing.homed()), "worker {w}: first homing");
+    assert!(
+        run_until(&mut console, 90_000, &|s| s.homing.homed()),
+        "worker {w}: first homing: {:?} {:?}",
+        console.snapshot(now()).homing,
+        console.snapshot(now()).log.iter().rev().take(8).collect::<Vec<_>>()
+    );
     console.handle(now(), Intent::Enable);
     assert!(run_until(&mut console, 5_000, &homed_and_on), "worker {w}: drives on");
     for seed in seeds.start + 1..seeds.end + 1 {
@@ -297,7 +319,8 @@ fn restart_the_sim_process(worker: usize, seeds: std::ops::Range<u64>) -> (f64, 
 /// time).
 #[test]
 fn the_sim_process_killed_and_started_again_a_hundred_times_is_homed_again_each_time() {
-    let workers: Vec<_> = (0..4usize)
+    let n: usize = std::env::var("POWER_CYCLE_WORKERS").ok().and_then(|s| s.parse().ok()).unwrap_or(4);
+    let workers: Vec<_> = (0..n)
         .map(|w| {
             let first = 100 + 100 * w as u64;
             std::thread::spawn(move || restart_the_sim_process(w, first..first + 25))

@@ -299,11 +299,24 @@ fn restart_the_sim_process(worker: usize, seeds: std::ops::Range<u64>) -> (f64, 
         assert_ne!(console.snapshot(now()).homing, before, "seed {seed}: another power-up");
         console.handle(now(), Intent::Enable);
         assert!(run_until(&mut console, 5_000, &homed_and_on), "seed {seed}: drives on again");
-        // a truth file newer than the last move (ticking: a console that
-        // stops ticking for 100 ms trips the unit's watchdog)
-        run_until(&mut console, 120, &|_| false);
-        let (_, j) = truth(&truth_file).expect("the sim's truth");
-        let (mm, deg) = off(&console.snapshot(now()).device.measured.unwrap(), &j);
+        // the truth file is written every 50 ms: compare it with the
+        // measured joints once the tube stands still (two truth files in a
+        // row the same; ticking meanwhile: a console that stops ticking for
+        // 100 ms trips the unit's watchdog), so that a stale file of a tube
+        // still settling is not taken for a homing error
+        let mut last = None;
+        let mut looks = 0;
+        let (mm, deg) = loop {
+            looks += 1;
+            run_until(&mut console, 120, &|_| false);
+            let (_, j) = truth(&truth_file).expect("the sim's truth");
+            let still = last == Some(j);
+            last = Some(j);
+            let e = off(&console.snapshot(now()).device.measured.unwrap(), &j);
+            if still || looks >= 20 || e.0 < 0.01 && e.1 < 0.1 {
+                break e;
+            }
+        };
         assert!(mm < 0.01 && deg < 0.1, "seed {seed}: {mm} mm, {deg}°");
         worst_mm = worst_mm.max(mm);
         worst_deg = worst_deg.max(deg);

@@ -334,7 +334,9 @@ fn a_disk_filling_up_is_said_and_what_was_written_is_kept() {
     assert_ne!(out.status.code(), Some(0), "{doc}");
     let rec = &doc["recording"];
     assert!(rec["error"].as_str().unwrap().starts_with("the disk is full"), "{doc}");
-    assert_eq!(rec["finished"], false);
+    // finished: cut back to the records flushed whole, closed with its end
+    // records, read by the independent reader to its end
+    assert_eq!(rec["finished"], true, "{doc}");
     assert!(rec["dropped"].as_u64().unwrap() > 100, "{doc}");
     assert!(String::from_utf8_lossy(&out.stderr).contains("the disk is full"));
     // the loop's log said it at once (not only at the end)
@@ -346,7 +348,10 @@ fn a_disk_filling_up_is_said_and_what_was_written_is_kept() {
     assert!(warned, "{doc}");
     let back = dissector_console::session::read::read_recording(&path).unwrap();
     assert!(back.messages.len() > 500, "{}", back.messages.len());
-    assert!(back.damage.cut_short);
+    assert!(!back.damage.any(), "{:?}", back.damage);
+    let r = read(&path);
+    assert!(r["error"].is_null(), "the independent reader: {r}");
+    assert_eq!(count_all(&r["channels"]), back.damage.messages_read, "{r}");
     // a second session does not write over it
     let again = Command::new(bin())
         .args(["demo", "--headless", "--seconds", "0.2", "--record"])

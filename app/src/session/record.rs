@@ -206,6 +206,46 @@ impl Seek for FillingFile {
     }
 }
 
+/// Ends a recording whose writing failed as a finished MCAP file: cut back
+/// to the end of its last whole record (the writes went in order: every
+/// record before is intact) and closed with a DataEnd record, a footer
+/// without a summary, and the magic — 50 bytes, fewer than the failed
+/// write freed. `w` is forgotten, not dropped: its drop would try to finish
+/// and append to what failed (its buffers stay allocated until the process
+/// ends).
+fn seal<W: Write + Seek>(w: mcap::Writer<W>, path: &Path) -> std::io::Result<()> {
+    use std::io::Read;
+    std::mem::forget(w);
+    let mut f = std::fs::OpenOptions::new().read(true).write(true).open(path)?;
+    let len = f.metadata()?.len();
+    // walk the records' headers (opcode, length) to the last one whole
+    let mut good = 8u64;
+    let mut head = [0u8; 9];
+    loop {
+        f.seek(std::io::SeekFrom::Start(good))?;
+        if f.read_exact(&mut head).is_err() {
+            break;
+        }
+        let body = u64::from_le_bytes([head[1], head[2], head[3], head[4], head[5], head[6], head[7], head[8]]);
+        match good.checked_add(9).and_then(|x| x.checked_add(body)) {
+            Some(end) if end <= len => good = end,
+            _ => break,
+        }
+    }
+    f.set_len(good.min(len))?;
+    f.seek(std::io::SeekFrom::End(0))?;
+    let mut tail = Vec::with_capacity(58);
+    tail.push(0x0f); // DataEnd: its data section CRC (0: not computed)
+    tail.extend_from_slice(&4u64.to_le_bytes());
+    tail.extend_from_slice(&0u32.to_le_bytes());
+    tail.push(0x02); // Footer: no summary
+    tail.extend_from_slice(&20u64.to_le_bytes());
+    tail.extend_from_slice(&[0u8; 20]);
+    tail.extend_from_slice(b"\x89MCAP0\r\n");
+    f.write_all(&tail)?;
+    f.sync_all()
+}
+
 /// What the recorder thread ends with.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct RecordSummary {
@@ -369,6 +409,14 @@ impl Recorder {
                     ));
                     out.failure = Some(why);
                 };
+                // after a failure: the file finished with what was flushed
+                let sealed = |w, out: &mut RecordSummary| {
+                    out.finished = seal(w, &where_).is_ok();
+                    // what was handed over meanwhile is dropped, and counted
+                    while rx.try_recv().is_ok() {
+                        dropped_here.fetch_add(1, Ordering::Relaxed);
+                    }
+                };
                 loop {
                     // free disk, every 5 s: warn once when low, stop before full
                     if last_disk.elapsed() >= check_every {
@@ -399,12 +447,14 @@ impl Recorder {
                             Ok(r) => {
                                 any = true;
                                 if let Err(e) = write_all(&mut w, &ids, &mut seq, epoch_ns, &r) {
-                                    // said at once; the file holds what was
-                                    // written before; the thread ends, so
-                                    // every record handed over from now on
-                                    // is counted as dropped by the sink
+                                    // said at once; the file is finished
+                                    // with what was written before; the
+                                    // thread ends, so every record handed
+                                    // over from now on is counted as
+                                    // dropped by the sink
                                     failed(&e, &mut out);
                                     dropped_here.fetch_add(1, Ordering::Relaxed);
+                                    sealed(w, &mut out);
                                     return out;
                                 }
                                 out.messages += 1;
@@ -413,7 +463,10 @@ impl Recorder {
                             Err(std::sync::mpsc::TryRecvError::Disconnected) => {
                                 match w.finish() {
                                     Ok(_) => out.finished = true,
-                                    Err(e) => failed(&e, &mut out),
+                                    Err(e) => {
+                                        failed(&e, &mut out);
+                                        sealed(w, &mut out);
+                                    }
                                 }
                                 return out;
                             }
@@ -425,6 +478,7 @@ impl Recorder {
                     if last_flush.elapsed() >= FLUSH_EVERY {
                         if let Err(e) = w.flush() {
                             failed(&e, &mut out);
+                            sealed(w, &mut out);
                             return out;
                         }
                         last_flush = Instant::now();
@@ -434,7 +488,10 @@ impl Recorder {
                 // as dropped by the sink (the receiver is gone)
                 match w.finish() {
                     Ok(_) => out.finished = true,
-                    Err(e) => failed(&e, &mut out),
+                    Err(e) => {
+                        failed(&e, &mut out);
+                        sealed(w, &mut out);
+                    }
                 }
                 out
             })
@@ -620,12 +677,14 @@ mod tests {
         }
         let done = r.finish();
         assert!(done.failure.as_deref().unwrap().starts_with("the disk is full"), "{done:?}");
-        assert!(!done.finished);
+        // finished all the same: cut back to the last records flushed whole
+        // and closed (DataEnd, footer)
+        assert!(done.finished, "{done:?}");
         assert!(done.dropped >= 10, "{done:?}");
         // what was flushed before is there, in order, and said to be cut short
         let back = crate::session::read::read_recording(&path).unwrap();
         assert!(back.messages.len() > 100, "{}", back.messages.len());
-        assert!(back.damage.cut_short);
+        assert!(!back.damage.any(), "a finished file: {:?}", back.damage);
         let _ = std::fs::remove_dir_all(&dir);
     }
 

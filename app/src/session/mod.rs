@@ -4,6 +4,7 @@
 //! (`control::contract`, `control::records`), never the loop itself.
 
 pub mod channels;
+pub mod failure;
 pub mod read;
 pub mod record;
 pub mod replay;

@@ -246,6 +246,47 @@ fn a_recorded_session_replays_with_play_and_pause_and_drives_nothing() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A damaged recording replays what could be read, under a banner that
+/// says what was lost (and an intact one has none).
+#[test]
+fn a_damaged_recording_replays_under_a_banner_saying_what_was_lost() {
+    use dissector_console::session::replay::{Recording, ReplayControl};
+    let (dir, path) = recorded_demo("replay-damaged", "3");
+    let intact = Recording::load(&path).unwrap();
+    let mut h = Harness::builder()
+        .with_size(egui::vec2(1280.0, 800.0))
+        .build_eframe(move |_cc| ConsoleApp::new(Box::new(ReplayControl::new(intact)), Robot::default(), None));
+    h.run_steps(3);
+    assert!(!has_text(&h, "RECORDING DAMAGED"), "an intact file has no banner");
+    // bytes flipped inside the middle chunk (records: opcode, u64 length)
+    let mut bytes = std::fs::read(&path).unwrap();
+    let mut chunks = Vec::new();
+    let mut at = 8;
+    while at + 9 <= bytes.len() && bytes[at] != 0x0f {
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+        if bytes[at] == 0x06 {
+            chunks.push((at, len));
+        }
+        at += 9 + len;
+    }
+    let (c, len) = chunks[chunks.len() / 2];
+    let mid = c + 9 + len / 2;
+    for b in &mut bytes[mid..mid + 32] {
+        *b ^= 0xa5;
+    }
+    let bad = dir.join("bad.mcap");
+    std::fs::write(&bad, &bytes).unwrap();
+    let rec = Recording::load(&bad).unwrap();
+    let mut h = Harness::builder()
+        .with_size(egui::vec2(1280.0, 800.0))
+        .build_eframe(move |_cc| ConsoleApp::new(Box::new(ReplayControl::new(rec)), Robot::default(), None));
+    h.run_steps(3);
+    assert!(shows(&h, "REPLAY"));
+    assert!(has_text(&h, "RECORDING DAMAGED"), "the banner");
+    assert!(has_text(&h, "messages lost"), "how many were lost");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn a_replay_is_validated_against_a_tracker_file_with_a_table_plot_and_export() {
     use dissector_console::session::replay::{Recording, ReplayControl};

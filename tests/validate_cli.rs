@@ -200,8 +200,18 @@ fn a_tracker_over_a_tenth_of_the_session_is_refused_in_words() {
 fn a_damaged_recording_is_refused_unless_allowed_and_its_loss_reported() {
     let tracker = tracker_csv("for-damaged.csv", 0.0, 1.0, 0.0, |_, l| l);
     let mut bytes = std::fs::read(recording()).unwrap();
-    // flip bytes in the middle of the file (inside a chunk)
-    let mid = bytes.len() / 2;
+    // flip bytes inside the middle chunk (records: opcode, u64 length)
+    let mut chunks = Vec::new();
+    let mut at = 8;
+    while at + 9 <= bytes.len() && bytes[at] != 0x0f {
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+        if bytes[at] == 0x06 {
+            chunks.push((at, len));
+        }
+        at += 9 + len;
+    }
+    let (c, len) = chunks[chunks.len() / 2];
+    let mid = c + 9 + len / 2;
     for b in &mut bytes[mid..mid + 16] {
         *b ^= 0x5a;
     }

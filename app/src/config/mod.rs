@@ -328,6 +328,32 @@ struct RawJoystick {
     counter_file: Option<String>,
 }
 
+/// `text` with every run of 16 or more hex digits hidden: a parser's
+/// message may quote part of a garbled line, and the only such run a
+/// configuration holds is the joystick's pairing key (a secret).
+fn hide_hex(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let mut run = String::new();
+    let flush = |run: &mut String, out: &mut String| {
+        if run.chars().count() >= 16 {
+            out.push_str("(hex digits hidden)");
+        } else {
+            out.push_str(run);
+        }
+        run.clear();
+    };
+    for c in text.chars() {
+        if c.is_ascii_hexdigit() {
+            run.push(c);
+        } else {
+            flush(&mut run, &mut out);
+            out.push(c);
+        }
+    }
+    flush(&mut run, &mut out);
+    out
+}
+
 fn addr(file: &str, name: &str, text: &str) -> Result<SocketAddr, String> {
     text.parse()
         .map_err(|_| field(file, name, format!("{text:?}"), "an address with a port, such as 192.168.4.1:5005"))
@@ -339,7 +365,8 @@ impl DeviceConfig {
     /// # Errors
     /// A sentence naming the file, the field, the value and what is allowed.
     pub fn from_toml_str(file: &str, text: &str) -> Result<Self, String> {
-        let raw: Raw = toml::from_str(text).map_err(|e| format!("{file}: {}", dissector_core::calibration::toml_error(text, &e)))?;
+        let raw: Raw =
+            toml::from_str(text).map_err(|e| format!("{file}: {}", hide_hex(&dissector_core::calibration::toml_error(text, &e))))?;
         let d = &raw.device;
         let transport = match d.transport.as_str() {
             "sim" => Transport::Sim(sim_settings(file, raw.sim.as_ref())?),
@@ -457,6 +484,21 @@ impl DeviceConfig {
 mod tests {
     use super::*;
     use crate::config::video::VideoSourceKind;
+
+    #[test]
+    fn a_parse_error_never_shows_a_run_of_hex_digits() {
+        let key = "0a".repeat(32);
+        let text = format!(
+            "[device]\ntransport = \"sim\"\n[joystick]\nlisten = \"127.0.0.1:5006\"\ndevice_id = 3\npair{}ing = 1\n",
+            &key[..40]
+        );
+        let e = DeviceConfig::from_toml_str("c.toml", &text).unwrap_err();
+        assert!(!e.contains("0a0a0a0a0a0a0a0a"), "{e}");
+        assert_eq!(
+            hide_hex("line 3: `ab12` and deadbeefdeadbeef00 x"),
+            "line 3: `ab12` and (hex digits hidden) x"
+        );
+    }
 
     #[test]
     fn serial_udp_and_sim() {

@@ -4,6 +4,9 @@
 //! that reader opens, missing at most the last second; one ended by SIGTERM
 //! is finished (its summary written), as is one whose display vanishes.
 
+#[path = "support/mcap_bytes.rs"]
+mod mcap_bytes;
+
 use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -245,18 +248,7 @@ fn damaged_recordings_report_their_loss_and_use_no_damaged_value() {
     };
     let known: std::collections::HashSet<String> = ticks_of(&intact).into_iter().collect();
     // the chunks: opcode 0x06 records at the top level
-    let mut chunks = Vec::new();
-    let mut at = 8;
-    while at + 9 <= bytes.len() {
-        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
-        if bytes[at] == 0x06 {
-            chunks.push((at, len));
-        }
-        if bytes[at] == 0x0f {
-            break;
-        }
-        at += 9 + len;
-    }
+    let chunks = mcap_bytes::chunks(&bytes);
     assert!(chunks.len() >= 4, "{} chunks", chunks.len());
     let (mid, mid_len) = chunks[chunks.len() / 2];
     let mut cases: Vec<(&str, Vec<u8>)> = Vec::new();

@@ -3,6 +3,9 @@
 //! switch, segment selection, deadman, e-stop, and the status strip
 //! reacting to each.
 
+#[path = "support/mcap_bytes.rs"]
+mod mcap_bytes;
+
 use dissector_console::control::controller::{ControlConfig, Controller};
 use dissector_console::control::stepped::{SteppedControl, tick_until_homed};
 use dissector_console::ui::app::ConsoleApp;
@@ -260,15 +263,7 @@ fn a_damaged_recording_replays_under_a_banner_saying_what_was_lost() {
     assert!(!has_text(&h, "RECORDING DAMAGED"), "an intact file has no banner");
     // bytes flipped inside the middle chunk (records: opcode, u64 length)
     let mut bytes = std::fs::read(&path).unwrap();
-    let mut chunks = Vec::new();
-    let mut at = 8;
-    while at + 9 <= bytes.len() && bytes[at] != 0x0f {
-        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
-        if bytes[at] == 0x06 {
-            chunks.push((at, len));
-        }
-        at += 9 + len;
-    }
+    let chunks = mcap_bytes::chunks(&bytes);
     let (c, len) = chunks[chunks.len() / 2];
     let mid = c + 9 + len / 2;
     for b in &mut bytes[mid..mid + 32] {

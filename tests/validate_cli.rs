@@ -8,6 +8,9 @@
 //! tracker over a tenth of the session is refused, and so is a damaged
 //! recording unless `--allow-damaged`.
 
+#[path = "support/mcap_bytes.rs"]
+mod mcap_bytes;
+
 use dissector_console::session::validation::model_track;
 use dissector_core::Robot;
 use dissector_core::validation::{TimedPoint, sample, standard_normal};
@@ -201,15 +204,7 @@ fn a_damaged_recording_is_refused_unless_allowed_and_its_loss_reported() {
     let tracker = tracker_csv("for-damaged.csv", 0.0, 1.0, 0.0, |_, l| l);
     let mut bytes = std::fs::read(recording()).unwrap();
     // flip bytes inside the middle chunk (records: opcode, u64 length)
-    let mut chunks = Vec::new();
-    let mut at = 8;
-    while at + 9 <= bytes.len() && bytes[at] != 0x0f {
-        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
-        if bytes[at] == 0x06 {
-            chunks.push((at, len));
-        }
-        at += 9 + len;
-    }
+    let chunks = mcap_bytes::chunks(&bytes);
     let (c, len) = chunks[chunks.len() / 2];
     let mid = c + 9 + len / 2;
     for b in &mut bytes[mid..mid + 16] {

@@ -633,31 +633,13 @@ impl Wizard {
             Motion::Move {
                 deadline_us,
                 settled_since,
-            } => {
-                let near = (0..6).all(|i| (r.motor[i] - self.targets[i]).abs() <= HOLD_TOL_COUNTS);
-                if near {
-                    let since = *settled_since.get_or_insert(now_us);
-                    now_us.saturating_sub(since) >= 30_000
-                } else {
-                    *settled_since = None;
-                    if now_us > *deadline_us {
-                        let worst = (0..6)
-                            .max_by(|&a, &b| {
-                                (r.motor[a] - self.targets[a])
-                                    .abs()
-                                    .total_cmp(&(r.motor[b] - self.targets[b]).abs())
-                            })
-                            .unwrap_or(0);
-                        self.fail(format!(
-                            "The {} motor did not reach its target ({:.0} counts short): blocked or not powered?",
-                            Motor::ALL[worst].name(),
-                            (self.targets[worst] - r.motor[worst]).abs()
-                        ));
-                        return;
-                    }
-                    false
+            } => match settled(now_us, &r.motor, &self.targets, HOLD_TOL_COUNTS, *deadline_us, settled_since) {
+                Ok(done) => done,
+                Err(why) => {
+                    self.fail(why);
+                    return;
                 }
-            }
+            },
             Motion::Measure { need, got } => {
                 got.push(r);
                 got.len() >= *need
@@ -1280,4 +1262,33 @@ pub fn simulated_operator(w: &Wizard, unit: &crate::sim::SimUnit, eye_deg: [f64;
         return Some(Action::Turn(aim - turn_deg));
     }
     Some(Action::Confirm)
+}
+
+/// Whether a commanded move has settled: every motor within `tol` counts of
+/// its target for 30 ms (`settled_since` keeps when they all arrived), or,
+/// past `deadline_us` without arriving, the sentence naming the motor
+/// furthest off. Shared by the wizard's and homing's moves.
+pub(crate) fn settled(
+    now_us: u64,
+    motor: &[f64; 6],
+    targets: &[f64; 6],
+    tol: f64,
+    deadline_us: u64,
+    settled_since: &mut Option<u64>,
+) -> Result<bool, String> {
+    let off = |i: usize| (motor[i] - targets[i]).abs();
+    if (0..6).all(|i| off(i) <= tol) {
+        let since = *settled_since.get_or_insert(now_us);
+        return Ok(now_us.saturating_sub(since) >= 30_000);
+    }
+    *settled_since = None;
+    if now_us > deadline_us {
+        let worst = (0..6).max_by(|&a, &b| off(a).total_cmp(&off(b))).unwrap_or(0);
+        return Err(format!(
+            "The {} motor did not reach its target ({:.0} counts short): blocked or not powered?",
+            Motor::ALL[worst].name(),
+            off(worst)
+        ));
+    }
+    Ok(false)
 }

@@ -564,30 +564,10 @@ impl Homer {
             Motion::Move {
                 deadline_us,
                 settled_since,
-            } => {
-                let near = (0..6).all(|i| (r.motor[i] - self.targets[i]).abs() <= HOLD_TOL_COUNTS);
-                if near {
-                    let since = *settled_since.get_or_insert(now_us);
-                    now_us.saturating_sub(since) >= 30_000
-                } else {
-                    *settled_since = None;
-                    if now_us > *deadline_us {
-                        let worst = (0..6)
-                            .max_by(|&a, &b| {
-                                (r.motor[a] - self.targets[a])
-                                    .abs()
-                                    .total_cmp(&(r.motor[b] - self.targets[b]).abs())
-                            })
-                            .unwrap_or(0);
-                        return self.fail(format!(
-                            "The {} motor did not reach its target ({:.0} counts short): blocked or not powered?",
-                            Motor::ALL[worst].name(),
-                            (self.targets[worst] - r.motor[worst]).abs()
-                        ));
-                    }
-                    false
-                }
-            }
+            } => match crate::calibration::settled(now_us, &r.motor, &self.targets, HOLD_TOL_COUNTS, *deadline_us, settled_since) {
+                Ok(done) => done,
+                Err(why) => return self.fail(why),
+            },
             Motion::Measure { need, got } => {
                 got.push(r);
                 got.len() >= *need

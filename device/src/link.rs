@@ -592,7 +592,7 @@ impl<T: Transport> Link<T> {
                         }
                         let info = UnitInfo {
                             protocol_version,
-                            serial,
+                            serial: serial.as_str().to_owned(),
                             firmware,
                             boot_id,
                             simulated,
@@ -614,7 +614,7 @@ impl<T: Transport> Link<T> {
                         Report::HelloReply { .. } => {}
                         Report::Telemetry(t) => {
                             if self.state == LinkState::Connected {
-                                events.push(LinkEvent::Telemetry(t));
+                                events.push(LinkEvent::Telemetry(Box::new(t)));
                             }
                         }
                         Report::Nack { seq, reason } => events.push(LinkEvent::Nack { seq, reason }),

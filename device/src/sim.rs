@@ -1,51 +1,40 @@
-//! The simulated actuation unit: what the firmware does, on a simulated
-//! clock, with seeded randomness, speaking the real protocol bytes.
+//! The simulated actuation unit: the unit's own logic (`dissector-unit`,
+//! the same code the firmware runs) driving a simulated plant
+//! (`dissector-plant`: motors, gears, encoders, hall sensors), on a
+//! simulated clock, with seeded randomness, speaking the real protocol
+//! bytes.
 //!
-//! - six motors with first-order velocity dynamics, velocity and current
-//!   limits, and gear backlash between motor and output;
-//! - per motor a built-in encoder on the motor shaft (incremental, zero at
-//!   power-up) and an AS5048B magnetic encoder on the gear output it drives
-//!   (quantised, noisy, with field magnitude and diagnostics): its raw
-//!   14-bit angle is absolute within an output turn, its count is tracked
-//!   across turns from zero at power-up;
-//! - a DRV5055 hall sensor on each translation (lead) axis, with a field
-//!   bump whose peak is the axis' origin;
+//! What this file adds to the two is what only a simulation has:
 //! - what makes one unit itself, the same at every power-up: its serial,
 //!   the raw angle of each magnet at the joint's zero, the direction of each
 //!   gear train ([`HiddenTruth`]); and what each power-up changes: the pose
 //!   it wakes in (counts at zero there), its boot identifier, its reference
-//!   lost ([`SimUnit::power_cycle`]);
-//! - the unit's session rules (protocol version 2): a Hello with a fresh
-//!   nonce opens a session, commands are taken only in the current session
-//!   and in sequence, a Hello nonce is never taken twice, and while a
-//!   session is live no other peer may open one;
-//! - the unit's own watchdog: drives off 100 ms after the last valid command;
-//! - unit-side faults to inject: motor stall, encoder loss, hall missing,
-//!   slipping gear (encoder/motor disagreement), weak magnet, a reversed gear
-//!   train, a hall sensor moved off its calibrated place.
+//!   lost ([`SimUnit::power_cycle`]); computed with the robot's description
+//!   (`dissector_core`), which the firmware does not carry;
+//! - faults to inject ([`UnitFault`]);
+//! - the clock: time never comes from a clock here, [`SimUnit::advance`]
+//!   moves it, one control step of the unit after one step of the plant.
 //!
-//! Time never comes from a clock here: [`SimUnit::advance`] moves it.
+//! The unit's rules (sessions, watchdog, fault latches, homing, control,
+//! telemetry) are `dissector_unit`'s; none of them is repeated here.
 
-use crate::protocol::{
-    self, Command, Frame, MotorTarget, MotorTelemetry, Report, StreamDecoder, Telemetry, UnitState, diag, fault, flags, home, nack, reason,
-};
+use crate::protocol::{self, UnitState};
 use dissector_core::{Joints, Robot};
-use std::collections::VecDeque;
+use dissector_plant::{DirLatch, Layout, Plant, PlantConfig};
+use dissector_unit::{Counters, Unit, UnitConfig};
+use std::cell::RefCell;
 
 /// Magnetic-encoder counts per turn (AS5048B).
 pub const MAGNETIC_CPT: f64 = 16384.0;
 /// Motors whose output is a translation (lead screws): proximal, distal.
-pub const LEAD_MOTORS: [usize; 2] = [2, 5];
+pub const LEAD_MOTORS: [usize; 2] = dissector_unit::LEAD_MOTORS;
 /// The peer of a serial line (there is only one).
-pub const SERIAL_PEER: u64 = 0;
+pub const SERIAL_PEER: u64 = dissector_unit::SERIAL_PEER;
 /// A session with a valid command this recently is live: no other peer may
 /// open one.
 pub const SESSION_HOLD_US: u64 = 1_000_000;
 /// Hello nonces remembered (and refused if seen again) since power-up.
-pub const NONCES_KEPT: usize = 256;
-/// A hall input at a rail (0 or 4095) this long with drives on is a missing
-/// sensor.
-pub const HALL_RAIL_US: u64 = 100_000;
+pub const NONCES_KEPT: usize = dissector_unit::NONCES_KEPT;
 
 /// Where a unit wakes up.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -62,11 +51,12 @@ pub enum PowerOn {
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimConfig {
+    /// 1 to 32 bytes (longer is cut at a character boundary).
     pub serial: String,
     pub firmware: [u8; 3],
     /// Telemetry period (2000 µs: 500 Hz).
     pub telemetry_period_us: u64,
-    /// Physics step.
+    /// The unit's control step, and the plant's.
     pub physics_period_us: u64,
     pub watchdog_us: u64,
     /// Velocity time constant of each motor.
@@ -102,26 +92,74 @@ pub struct SimConfig {
 
 impl Default for SimConfig {
     fn default() -> Self {
+        let p = PlantConfig::default();
+        let u = UnitConfig::default();
         Self {
             serial: "SIM-0001".into(),
-            firmware: [0, 2, 0],
-            telemetry_period_us: 2000,
-            physics_period_us: 250,
-            watchdog_us: 100_000,
-            motor_time_constant_s: 0.005,
-            position_gain: 60.0,
-            max_velocity_cps: 16384.0 * 150.0, // 150 turns/s (9000 rpm)
-            current_limit_ma: 400.0,
-            backlash_counts: 40.0,
-            gear_ratio: [16.0, 16.0, 4.0, 16.0, 16.0, 4.0],
-            motor_cpt: 2048.0,
-            magnetic_noise_counts: 0.7,
-            hall_amplitude: 900.0,
-            hall_width_counts: 16384.0,
-            hall_noise: 1.5,
+            firmware: u.firmware,
+            telemetry_period_us: u64::from(u.telemetry_period_us),
+            physics_period_us: u64::from(u.control_period_us),
+            watchdog_us: u64::from(u.watchdog_us),
+            motor_time_constant_s: p.motor_time_constant_s,
+            position_gain: f64::from(u.position_gain),
+            max_velocity_cps: p.max_velocity_cps,
+            current_limit_ma: p.current_limit_ma,
+            backlash_counts: p.backlash_counts,
+            gear_ratio: p.gear_ratio,
+            motor_cpt: p.motor_cpt,
+            magnetic_noise_counts: p.magnetic_noise_counts,
+            hall_amplitude: p.hall_amplitude,
+            hall_width_counts: p.hall_width_counts,
+            hall_noise: p.hall_noise,
             reports_simulated: true,
             hidden_offset_range_counts: 16384.0 * 3.0,
             magnet_key_scatter_counts: 16384.0 / 360.0,
+        }
+    }
+}
+
+impl SimConfig {
+    /// The unit's side of this configuration: what its firmware would hold.
+    #[must_use]
+    pub fn unit_config(&self) -> UnitConfig {
+        let mut end = self.serial.len().min(protocol::MAX_SERIAL_BYTES);
+        while !self.serial.is_char_boundary(end) {
+            end -= 1;
+        }
+        let d = UnitConfig::default();
+        UnitConfig {
+            serial: protocol::serial(&self.serial[..end]).unwrap_or(d.serial.clone()),
+            firmware: self.firmware,
+            simulated: self.reports_simulated,
+            control_period_us: self.physics_period_us.clamp(50, 10_000) as u32,
+            telemetry_period_us: self.telemetry_period_us.clamp(100, 1_000_000) as u32,
+            watchdog_us: self.watchdog_us.min(u64::from(u32::MAX)) as u32,
+            session_hold_us: SESSION_HOLD_US as u32,
+            position_gain: self.position_gain as f32,
+            max_velocity_cps: self.max_velocity_cps as f32,
+            motor_cpt: self.motor_cpt as i32,
+            gear_ratio: self.gear_ratio.map(|g| g as f32),
+            current_limit_ma: self.current_limit_ma as f32,
+            hall_min_amplitude: (0.25 * self.hall_amplitude) as f32,
+            backlash_counts: (self.backlash_counts * 1.2) as f32,
+            ..d
+        }
+    }
+
+    /// The plant's side: the simulated hardware.
+    #[must_use]
+    pub fn plant_config(&self) -> PlantConfig {
+        PlantConfig {
+            motor_time_constant_s: self.motor_time_constant_s,
+            max_velocity_cps: self.max_velocity_cps,
+            current_limit_ma: self.current_limit_ma,
+            backlash_counts: self.backlash_counts,
+            gear_ratio: self.gear_ratio,
+            motor_cpt: self.motor_cpt,
+            magnetic_noise_counts: self.magnetic_noise_counts,
+            hall_amplitude: self.hall_amplitude,
+            hall_width_counts: self.hall_width_counts,
+            hall_noise: self.hall_noise,
         }
     }
 }
@@ -132,7 +170,7 @@ pub struct HiddenTruth {
     /// Motor position (motor counts from this power-up, 16384 a turn) at
     /// which the joint is at its zero.
     pub zero_counts: [f64; 6],
-    /// Output position (lead-motor counts from this power-up, behind the
+    /// Output position (lead-motor counts from power-up, behind the
     /// backlash) of each hall peak: the translation origin, so the lead
     /// motors' zeros (unless a hall sensor was moved: [`UnitFault::HallMoved`]).
     pub hall_origin_counts: [f64; 2],
@@ -170,85 +208,37 @@ pub enum UnitFault {
     HallMoved(usize, f64),
 }
 
-#[derive(Debug, Clone, Default)]
-struct SimMotor {
-    /// Motor shaft position, magnetic counts from power-up.
-    pos: f64,
-    vel: f64,
-    /// Output position behind the backlash, motor counts from power-up.
-    out: f64,
-    target: f64,
-    vel_limit: f64,
-    current_ma: f64,
-    /// Accumulated slip of the magnetic encoder against the motor.
-    slip: f64,
-    /// Last magnetic reading (frozen on encoder loss).
-    mag_counts: i32,
-    stalled_for_us: u64,
-    stall: bool,
-    encoder_loss: bool,
-    slipping: bool,
-    silent_slip: bool,
-    weak_magnet: bool,
-}
-
-/// One homing sweep in progress: (magnetic count of the lead, hall) pairs.
-#[derive(Debug, Clone)]
-struct Homing {
-    axis: usize,
-    samples: Vec<(f64, f64)>,
-}
-
-/// The session the unit serves.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct Session {
-    id: u32,
-    nonce: u64,
-    peer: u64,
-    last_seq: Option<u16>,
-    last_valid_us: u64,
-}
-
-/// Samples a Home sweep keeps: past this every other one is dropped (the
-/// sweep's resolution halves, its span is kept).
-const HOME_SAMPLES_MAX: usize = 60_000;
-
 /// The simulated unit.
-#[derive(Debug)]
 pub struct SimUnit {
     cfg: SimConfig,
-    rng: fastrand::Rng,
+    unit: Unit,
+    /// A `RefCell`: the unit's I/O handles reach the plant one at a time.
+    plant: RefCell<Plant>,
+    dirs: DirLatch,
     now_us: u64,
-    next_physics_us: u64,
-    next_telemetry_us: u64,
-    state: UnitState,
-    fault_bits: u32,
-    reason: u16,
-    boot_id: u32,
-    referenced: bool,
-    session: Option<Session>,
-    seen_nonces: VecDeque<u64>,
-    tx_seq: u16,
-    motors: [SimMotor; 6],
+    /// When the unit's next control step falls.
+    next_step_us: u64,
+    /// Where the plant's time stands.
+    plant_us: u64,
     /// Output position of each motor at power-up, output counts from the
     /// joint's zero (the physical pose the unit woke in).
     abs0: [f64; 6],
-    hall_missing: [bool; 2],
     hall_moved_mm: [f64; 2],
-    hall_rail_us: [u64; 2],
-    homing: Option<Homing>,
+    silent_slip: [bool; 6],
     truth: HiddenTruth,
-    decoder: StreamDecoder,
     out: Vec<u8>,
-    /// Frames dropped as invalid (bad CRC, COBS, …).
-    pub rejected_frames: u64,
-    /// Valid frames of no current session, of another session or peer, or
-    /// out of sequence: dropped.
-    pub foreign_frames: u64,
-    /// Hellos whose nonce was taken before (replayed): refused.
-    pub replayed_hellos: u64,
-    /// Hellos from another peer while a session was live: refused.
-    pub refused_hellos: u64,
+    /// The simulated time of the unit's power-up.
+    unit_time_base_us: u64,
+}
+
+impl std::fmt::Debug for SimUnit {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SimUnit")
+            .field("serial", &self.cfg.serial)
+            .field("now_us", &self.now_us)
+            .field("state", &self.unit.state())
+            .finish_non_exhaustive()
+    }
 }
 
 /// A deterministic 64-bit mix (splitmix64), for seeds made of strings.
@@ -261,6 +251,13 @@ fn mix(mut z: u64) -> u64 {
 
 fn identity_seed(serial: &str) -> u64 {
     serial.bytes().fold(0x5157_0001, |h, b| mix(h ^ u64::from(b)))
+}
+
+/// The seed of the unit's own generator (boot identifier, session numbers)
+/// at a power-up from `seed`.
+#[must_use]
+pub fn unit_seed(seed: u64) -> u64 {
+    mix(seed ^ 0xB007)
 }
 
 impl SimUnit {
@@ -313,42 +310,39 @@ impl SimUnit {
                 (r * MAGNETIC_CPT).floor()
             }
         });
+        let truth = HiddenTruth {
+            zero_counts: [0.0; 6],
+            hall_origin_counts: [0.0; 2],
+            magnet_zero_angle,
+            direction: [1.0; 6],
+            power_on_joints: Joints::default(),
+        };
         let mut unit = Self {
-            next_physics_us: 0,
-            next_telemetry_us: 0,
-            rng: fastrand::Rng::with_seed(seed ^ 0x5157_0000),
+            unit: Unit::new(cfg.unit_config(), unit_seed(seed)),
+            plant: RefCell::new(Plant::new(cfg.plant_config(), Layout::default(), seed)),
+            dirs: Default::default(),
             now_us: 0,
-            state: UnitState::Idle,
-            fault_bits: 0,
-            reason: reason::NONE,
-            boot_id: 0,
-            referenced: false,
-            session: None,
-            seen_nonces: VecDeque::new(),
-            tx_seq: 0,
-            motors: Default::default(),
+            next_step_us: 0,
+            plant_us: 0,
             abs0: [0.0; 6],
-            hall_missing: [false; 2],
             hall_moved_mm: [0.0; 2],
-            hall_rail_us: [0; 2],
-            homing: None,
-            truth: HiddenTruth {
-                zero_counts: [0.0; 6],
-                hall_origin_counts: [0.0; 2],
-                magnet_zero_angle,
-                direction: [1.0; 6],
-                power_on_joints: Joints::default(),
-            },
-            decoder: StreamDecoder::new(),
+            silent_slip: [false; 6],
+            truth,
             out: Vec::new(),
-            rejected_frames: 0,
-            foreign_frames: 0,
-            replayed_hellos: 0,
-            refused_hellos: 0,
+            unit_time_base_us: 0,
             cfg,
         };
         unit.power_cycle(power_on, seed);
         unit
+    }
+
+    fn layout(&self) -> Layout {
+        Layout {
+            abs0: self.abs0,
+            magnet_zero_angle: self.truth.magnet_zero_angle,
+            direction: self.truth.direction,
+            hall_origin_counts: self.truth.hall_origin_counts,
+        }
     }
 
     /// Switches the unit off and on again: it wakes as `power_on` says, its
@@ -377,32 +371,20 @@ impl SimUnit {
         self.abs0 = abs0;
         let out_rad: [f64; 6] = std::array::from_fn(|m| abs0[m] / k);
         self.truth.power_on_joints = robot.joints_from_gear_outputs(&out_rad);
-        for (m, motor) in self.motors.iter_mut().enumerate() {
-            *motor = SimMotor {
-                vel_limit: self.cfg.max_velocity_cps,
-                stall: motor.stall,
-                encoder_loss: motor.encoder_loss,
-                slipping: motor.slipping,
-                silent_slip: motor.silent_slip,
-                weak_magnet: motor.weak_magnet,
-                ..SimMotor::default()
-            };
-            self.truth.zero_counts[m] = -self.truth.direction[m] * self.cfg.gear_ratio[m] * abs0[m];
-        }
+        self.truth.zero_counts = std::array::from_fn(|m| -self.truth.direction[m] * self.cfg.gear_ratio[m] * abs0[m]);
         self.place_hall_origins();
-        self.state = UnitState::Idle;
-        self.fault_bits = 0;
-        self.reason = reason::NONE;
-        self.referenced = false;
-        self.session = None;
-        self.seen_nonces.clear();
-        self.homing = None;
-        self.hall_rail_us = [0; 2];
-        self.decoder = StreamDecoder::new();
+        let layout = self.layout();
+        self.plant.get_mut().power_up(layout, seed);
+        self.unit = Unit::new(self.cfg.unit_config(), unit_seed(seed));
+        for (m, &silent) in self.silent_slip.iter().enumerate() {
+            self.unit.set_slip_check(m, !silent);
+        }
+        self.dirs = Default::default();
         self.out.clear();
-        self.boot_id = rng.u32(1..);
-        self.next_physics_us = self.now_us;
-        self.next_telemetry_us = self.now_us;
+        // the unit starts counting from its power-up
+        self.next_step_us = self.now_us;
+        self.plant_us = self.now_us;
+        self.unit_time_base_us = self.now_us;
     }
 
     fn place_hall_origins(&mut self) {
@@ -412,12 +394,14 @@ impl SimUnit {
             let moved = self.hall_moved_mm[a] / pitch * MAGNETIC_CPT * self.cfg.gear_ratio[lead];
             self.truth.hall_origin_counts[a] = self.truth.zero_counts[lead] + self.truth.direction[lead] * moved;
         }
+        let layout = self.layout();
+        self.plant.get_mut().layout = layout;
     }
 
     /// How far motor `m`'s output has physically moved since power-up,
     /// output counts.
     fn physical_moved(&self, m: usize) -> f64 {
-        self.truth.direction[m] * self.motors[m].out / self.cfg.gear_ratio[m]
+        self.plant.borrow().output_moved(m)
     }
 
     #[must_use]
@@ -430,49 +414,52 @@ impl SimUnit {
     }
     #[must_use]
     pub fn state(&self) -> UnitState {
-        self.state
+        self.unit.state()
     }
     #[must_use]
     pub fn config(&self) -> &SimConfig {
         &self.cfg
     }
+    /// What the unit dropped or refused.
+    #[must_use]
+    pub fn counters(&self) -> Counters {
+        self.unit.counters
+    }
     #[must_use]
     pub fn boot_id(&self) -> u32 {
-        self.boot_id
+        self.unit.boot_id()
     }
     /// Sets this power-up's boot identifier (a unit run as a process draws
     /// it from the system's entropy, as hardware would: never twice the
     /// same, whatever its seed). 0 is not a boot identifier: ignored.
     pub fn set_boot_id(&mut self, id: u32) {
-        if id != 0 {
-            self.boot_id = id;
-        }
+        self.unit.set_boot_id(id);
     }
     #[must_use]
     pub fn referenced(&self) -> bool {
-        self.referenced
+        self.unit.referenced()
     }
     /// The peer of the current session, if any (where replies and telemetry go).
     #[must_use]
     pub fn session_peer(&self) -> Option<u64> {
-        self.session.map(|s| s.peer)
+        self.unit.session_peer()
     }
     /// True motor position (counts from power-up), for tests.
     #[must_use]
     pub fn motor_position_counts(&self, motor: usize) -> f64 {
-        self.motors[motor].pos
+        self.plant.borrow().motor_position_counts(motor)
     }
     /// True gear-output position (motor counts from power-up, behind the
     /// backlash): where the tube really is, what an operator watching it
     /// sees.
     #[must_use]
     pub fn output_position_counts(&self, motor: usize) -> f64 {
-        self.motors[motor].out
+        self.plant.borrow().output_position_counts(motor)
     }
     /// True motor velocity, for tests.
     #[must_use]
     pub fn motor_velocity_cps(&self, motor: usize) -> f64 {
-        self.motors[motor].vel
+        self.plant.borrow().motor_velocity_cps(motor)
     }
     /// The calibration a perfect wizard would write for this unit (its
     /// magnets' true angles at the joints' zeros, its gears' true
@@ -505,13 +492,22 @@ impl SimUnit {
     }
 
     pub fn inject(&mut self, f: UnitFault) {
+        let set = |s: &mut Self, m: usize, f: fn(&mut dissector_plant::MotorFaults)| {
+            if let Some(faults) = s.plant.get_mut().faults_mut(m % 6) {
+                f(faults);
+            }
+        };
         match f {
-            UnitFault::Stall(m) => self.motors[m % 6].stall = true,
-            UnitFault::EncoderLoss(m) => self.motors[m % 6].encoder_loss = true,
-            UnitFault::HallMissing(a) => self.hall_missing[a % 2] = true,
-            UnitFault::Slip(m) => self.motors[m % 6].slipping = true,
-            UnitFault::SilentSlip(m) => self.motors[m % 6].silent_slip = true,
-            UnitFault::WeakMagnet(m) => self.motors[m % 6].weak_magnet = true,
+            UnitFault::Stall(m) => set(self, m, |f| f.stall = true),
+            UnitFault::EncoderLoss(m) => set(self, m, |f| f.encoder_loss = true),
+            UnitFault::HallMissing(a) => self.plant.get_mut().hall_missing[a % 2] = true,
+            UnitFault::Slip(m) => set(self, m, |f| f.slipping = true),
+            UnitFault::SilentSlip(m) => {
+                set(self, m, |f| f.slipping = true);
+                self.silent_slip[m % 6] = true;
+                self.unit.set_slip_check(m % 6, false);
+            }
+            UnitFault::WeakMagnet(m) => set(self, m, |f| f.weak_magnet = true),
             UnitFault::ReversedEncoder(m) => {
                 // a different gear train: the zero moves with it
                 let m = m % 6;
@@ -526,27 +522,26 @@ impl SimUnit {
         }
     }
 
+    /// The unit's clock: microseconds since its power-up.
+    fn unit_time(&self, t: u64) -> u64 {
+        t - self.unit_time_base_us
+    }
+
     /// Bytes from the console on a serial line (a stream: frames end at
     /// 0x00), handled at the current time. Garbage is counted and dropped;
     /// it never stops the unit.
     pub fn receive(&mut self, bytes: &[u8]) {
-        let mut frames = Vec::new();
-        self.decoder.push(bytes, |f| frames.push(f.and_then(protocol::decode_command)));
-        for f in frames {
-            match f {
-                Ok(frame) => self.handle(SERIAL_PEER, frame),
-                Err(_) => self.rejected_frames += 1,
-            }
-        }
+        let now = self.unit_time(self.now_us);
+        let out = &mut self.out;
+        self.unit.receive(now, bytes, &mut |b| out.extend_from_slice(b));
     }
 
     /// One UDP datagram from `peer` (a number the port gives each sender):
     /// exactly one frame, or it is dropped.
     pub fn receive_datagram(&mut self, peer: u64, datagram: &[u8]) {
-        match protocol::datagram_frame(datagram).and_then(protocol::decode_command) {
-            Ok(frame) => self.handle(peer, frame),
-            Err(_) => self.rejected_frames += 1,
-        }
+        let now = self.unit_time(self.now_us);
+        let out = &mut self.out;
+        self.unit.receive_datagram(now, peer, datagram, &mut |b| out.extend_from_slice(b));
     }
 
     /// Bytes for the console produced so far (replies and telemetry).
@@ -554,430 +549,34 @@ impl SimUnit {
         std::mem::take(&mut self.out)
     }
 
-    fn send(&mut self, r: &Report) {
-        let Some(session) = self.session else { return };
-        let bytes = protocol::encode_report(self.tx_seq, session.id, r);
-        self.tx_seq = self.tx_seq.wrapping_add(1);
-        self.out.extend_from_slice(&bytes);
-    }
-
-    fn drives_on(&self) -> bool {
-        matches!(self.state, UnitState::Enabled | UnitState::Homing)
-    }
-
-    fn latch(&mut self, bit: u32, why: u16) {
-        // an e-stop stays an e-stop: a fault found meanwhile only adds its bit
-        self.state = if bit == fault::ESTOP || self.state == UnitState::EStopped {
-            UnitState::EStopped
-        } else {
-            UnitState::Faulted
-        };
-        self.fault_bits |= bit;
-        if self.reason == reason::NONE {
-            self.reason = why;
-        }
-        if bit & (fault::ENCODER_LOSS | fault::ENCODER_MISMATCH) != 0 {
-            // counts lost: what homing referenced is gone
-            self.referenced = false;
-        }
-        self.end_homing(home::ABORTED);
-    }
-
-    fn hold_here(&mut self) {
-        for m in &mut self.motors {
-            m.target = m.pos;
-            m.vel_limit = self.cfg.max_velocity_cps;
-        }
-    }
-
-    /// Why a motion command is refused now, if it is.
-    fn refusal(&self) -> Option<u16> {
-        match self.state {
-            UnitState::Enabled => None,
-            UnitState::Idle => Some(nack::NOT_ENABLED),
-            UnitState::Homing => Some(nack::HOMING),
-            UnitState::EStopped => Some(nack::ESTOPPED),
-            UnitState::Faulted => Some(nack::FAULTED),
-        }
-    }
-
-    fn hello(&mut self, peer: u64, nonce: u64) {
-        if let Some(s) = self.session
-            && s.nonce == nonce
-            && s.peer == peer
-        {
-            // the same Hello again (resent before the reply arrived): the same answer
-            self.hello_reply(nonce);
-            return;
-        }
-        if self.seen_nonces.contains(&nonce) {
-            self.replayed_hellos += 1;
-            return;
-        }
-        if let Some(s) = self.session
-            && s.peer != peer
-            && self.now_us.saturating_sub(s.last_valid_us) < SESSION_HOLD_US
-        {
-            self.refused_hellos += 1;
-            return;
-        }
-        if self.seen_nonces.len() >= NONCES_KEPT {
-            self.seen_nonces.pop_front();
-        }
-        self.seen_nonces.push_back(nonce);
-        let old = self.session.map_or(0, |s| s.id);
-        let mut id = self.rng.u32(1..);
-        while id == old {
-            id = self.rng.u32(1..);
-        }
-        // a new session starts with the drives off: nobody inherits motion
-        if self.drives_on() {
-            self.state = UnitState::Idle;
-            self.end_homing(home::ABORTED);
-        }
-        self.session = Some(Session {
-            id,
-            nonce,
-            peer,
-            last_seq: None,
-            last_valid_us: self.now_us,
-        });
-        self.hello_reply(nonce);
-    }
-
-    fn hello_reply(&mut self, nonce: u64) {
-        let r = Report::HelloReply {
-            protocol_version: protocol::PROTOCOL_VERSION,
-            serial: self.cfg.serial.clone(),
-            firmware: self.cfg.firmware,
-            boot_id: self.boot_id,
-            nonce,
-            simulated: self.cfg.reports_simulated,
-        };
-        self.send(&r);
-    }
-
-    fn handle(&mut self, peer: u64, frame: Frame<Command>) {
-        let Frame { seq, session, message } = frame;
-        if let Command::Hello { nonce } = message {
-            if session == 0 {
-                self.hello(peer, nonce);
-            } else {
-                self.foreign_frames += 1;
-            }
-            return;
-        }
-        // only the current session's peer, in its session, in sequence
-        let Some(s) = self.session.as_mut().filter(|s| s.id == session && s.peer == peer) else {
-            self.foreign_frames += 1;
-            return;
-        };
-        if let Some(last) = s.last_seq {
-            let ahead = seq.wrapping_sub(last);
-            if ahead == 0 || ahead > 32767 {
-                self.foreign_frames += 1;
-                return; // duplicate or stale
-            }
-        }
-        s.last_seq = Some(seq);
-        s.last_valid_us = self.now_us;
-        match message {
-            Command::Hello { .. } | Command::Heartbeat => {}
-            Command::Enable => match self.state {
-                UnitState::EStopped => self.send(&Report::Nack {
-                    seq,
-                    reason: nack::ESTOPPED,
-                }),
-                UnitState::Faulted => self.send(&Report::Nack {
-                    seq,
-                    reason: nack::FAULTED,
-                }),
-                UnitState::Idle => {
-                    self.hold_here();
-                    self.state = UnitState::Enabled;
-                }
-                UnitState::Enabled | UnitState::Homing => {}
-            },
-            Command::Disable => {
-                if self.drives_on() {
-                    self.state = UnitState::Idle;
-                    self.end_homing(home::ABORTED);
-                }
-            }
-            Command::EStop => self.latch(fault::ESTOP, reason::ESTOP_COMMANDED),
-            Command::ResetEStop => {
-                self.end_homing(home::ABORTED);
-                self.state = UnitState::Idle;
-                self.fault_bits = 0;
-                self.reason = reason::NONE;
-                for m in &mut self.motors {
-                    m.stalled_for_us = 0;
-                }
-                self.hall_rail_us = [0; 2];
-            }
-            Command::MotorTargets(t) => match self.refusal() {
-                None => {
-                    for (m, t) in self.motors.iter_mut().zip(t) {
-                        apply_target(m, &t, self.cfg.max_velocity_cps);
-                    }
-                }
-                Some(why) => self.send(&Report::Nack { seq, reason: why }),
-            },
-            Command::Home { axis, target } => match self.refusal() {
-                None => {
-                    let a = usize::from(axis);
-                    self.hold_here();
-                    let m = &mut self.motors[LEAD_MOTORS[a]];
-                    apply_target(m, &target, self.cfg.max_velocity_cps);
-                    self.homing = Some(Homing {
-                        axis: a,
-                        samples: Vec::new(),
-                    });
-                    self.state = UnitState::Homing;
-                }
-                Some(why) => self.send(&Report::Nack { seq, reason: why }),
-            },
-            Command::MarkReferenced => match self.state {
-                UnitState::EStopped => self.send(&Report::Nack {
-                    seq,
-                    reason: nack::ESTOPPED,
-                }),
-                UnitState::Faulted => self.send(&Report::Nack {
-                    seq,
-                    reason: nack::FAULTED,
-                }),
-                _ => self.referenced = true,
-            },
-        }
-    }
-
-    /// Ends a Home move with `outcome` (a fit of its samples when the move
-    /// reached its target), and says so.
-    fn end_homing(&mut self, outcome: u8) {
-        let Some(h) = self.homing.take() else { return };
-        if self.state == UnitState::Homing {
-            self.state = UnitState::Enabled;
-        }
-        let (outcome, peak_counts, amplitude) = if outcome == home::FOUND {
-            match dissector_core::calibration::fit_peak(&h.samples, 0.25 * self.cfg.hall_amplitude) {
-                Ok(p) => (
-                    home::FOUND,
-                    p.position.round().clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32,
-                    p.amplitude.round().clamp(0.0, 65535.0) as u16,
-                ),
-                Err(dissector_core::calibration::PeakError::Flat { .. }) => (home::FLAT, 0, 0),
-                Err(dissector_core::calibration::PeakError::AtEdge) => (home::AT_EDGE, 0, 0),
-                Err(_) => (home::NOT_A_PEAK, 0, 0),
-            }
-        } else {
-            (outcome, 0, 0)
-        };
-        self.send(&Report::HomeResult {
-            axis: h.axis as u8,
-            outcome,
-            peak_counts,
-            amplitude,
-            samples: h.samples.len().min(usize::from(u16::MAX)) as u16,
-        });
-    }
-
-    /// Moves time on by `dt_us`: physics, watchdog, telemetry.
+    /// Moves time on by `dt_us`: the plant and the unit's control steps
+    /// (watchdog, faults, control, homing, telemetry).
     pub fn advance(&mut self, dt_us: u64) {
         let end = self.now_us + dt_us;
-        while self.next_physics_us <= end || self.next_telemetry_us <= end {
-            if self.next_physics_us <= self.next_telemetry_us {
-                self.now_us = self.next_physics_us;
-                self.physics_step();
-                self.next_physics_us += self.cfg.physics_period_us;
-            } else {
-                self.now_us = self.next_telemetry_us;
-                // telemetry belongs to a session: none before the first Hello
-                if self.session.is_some() {
-                    let t = self.telemetry();
-                    self.send(&Report::Telemetry(Box::new(t)));
-                }
-                self.next_telemetry_us += self.cfg.telemetry_period_us;
+        let period = self.cfg.physics_period_us.clamp(50, 10_000);
+        while self.next_step_us <= end {
+            let t = self.next_step_us;
+            if t > self.plant_us {
+                self.plant.get_mut().step((t - self.plant_us) as u32);
+                self.plant_us = t;
             }
+            self.now_us = t;
+            let now = self.unit_time(t);
+            let mut io = dissector_plant::io(&self.plant, &self.dirs);
+            let out = &mut self.out;
+            self.unit.step(now, &mut io, &mut |b| out.extend_from_slice(b));
+            self.next_step_us += period;
         }
         self.now_us = end;
     }
-
-    fn physics_step(&mut self) {
-        let dt = self.cfg.physics_period_us as f64 * 1e-6;
-        // Watchdog: drives off when the console went silent.
-        let last_valid = self.session.map_or(0, |s| s.last_valid_us);
-        if self.drives_on() && self.now_us.saturating_sub(last_valid) > self.cfg.watchdog_us {
-            self.latch(fault::WATCHDOG, reason::WATCHDOG_EXPIRED);
-        }
-        let on = self.drives_on();
-        let alpha = (dt / self.cfg.motor_time_constant_s).min(1.0);
-        for (i, m) in self.motors.iter_mut().enumerate() {
-            let v_cmd = if on {
-                (self.cfg.position_gain * (m.target - m.pos)).clamp(-m.vel_limit, m.vel_limit)
-            } else {
-                0.0
-            };
-            let prev = m.pos;
-            if m.stall {
-                m.vel = 0.0;
-            } else {
-                m.vel += (v_cmd - m.vel) * alpha;
-                m.pos += m.vel * dt;
-            }
-            // Current: what accelerating takes (velocity error) plus friction,
-            // saturating at the limit; a blocked motor asked to move sits there.
-            let limit = self.cfg.current_limit_ma;
-            let demand = 20.0 * limit * (v_cmd - m.vel) / self.cfg.max_velocity_cps
-                + 0.05 * limit * m.vel.signum() * f64::from(u8::from(m.vel.abs() > 1.0));
-            m.current_ma = if on { demand.clamp(-limit, limit) } else { 0.0 };
-            // backlash between motor and output
-            let half = 0.5 * self.cfg.backlash_counts;
-            if m.pos - m.out > half {
-                m.out = m.pos - half;
-            } else if m.out - m.pos > half {
-                m.out = m.pos + half;
-            }
-            if m.slipping || m.silent_slip {
-                // the magnetic encoder (output counts) loses 30 % of the motion
-                m.slip -= 0.3 * (m.pos - prev) / self.cfg.gear_ratio[i];
-            }
-            // stall detection: current at its limit while asked to move
-            let asked = on && (m.target - m.pos).abs() > 50.0;
-            if asked && m.current_ma.abs() >= self.cfg.current_limit_ma * 0.99 && m.vel.abs() < 1.0 {
-                m.stalled_for_us += self.cfg.physics_period_us;
-            } else {
-                m.stalled_for_us = 0;
-            }
-        }
-        // Unit-side fault detection, motor by motor.
-        for i in 0..6 {
-            let m = &self.motors[i];
-            let (loss, weak, stalled) = (m.encoder_loss, m.weak_magnet, m.stalled_for_us > 50_000);
-            let mismatch = m.slipping && m.slip.abs() > 200.0;
-            if stalled {
-                self.latch(fault::MOTOR_STALL, reason::STALL + i as u16);
-            } else if loss && self.drives_on() {
-                self.latch(fault::ENCODER_LOSS, reason::ENCODER_LOST + i as u16);
-            } else if mismatch {
-                self.latch(fault::ENCODER_MISMATCH, reason::ENCODER_MISMATCH + i as u16);
-            } else if weak && self.drives_on() {
-                self.latch(fault::WEAK_MAGNET, reason::WEAK_MAGNET + i as u16);
-            }
-        }
-        // A hall input at a rail with drives on: the sensor is unplugged.
-        for a in 0..2 {
-            let raw = self.hall_raw(a);
-            if self.drives_on() && (raw == 0 || raw == 4095) {
-                self.hall_rail_us[a] += self.cfg.physics_period_us;
-                if self.hall_rail_us[a] >= HALL_RAIL_US {
-                    self.latch(fault::HALL_MISSING, reason::HALL_MISSING + a as u16);
-                }
-            } else {
-                self.hall_rail_us[a] = 0;
-            }
-        }
-        // Homing: record the hall against the lead's magnetic count; the
-        // move ends when the lead stands at its target.
-        if let Some(axis) = self.homing.as_ref().map(|h| h.axis) {
-            let lead = LEAD_MOTORS[axis];
-            let raw = f64::from(self.hall_raw(axis));
-            let mag = self.physical_moved(lead) + self.motors[lead].slip;
-            if let Some(h) = &mut self.homing {
-                if h.samples.len() >= HOME_SAMPLES_MAX {
-                    let mut k = 0;
-                    h.samples.retain(|_| {
-                        k += 1;
-                        k % 2 == 0
-                    });
-                }
-                h.samples.push((mag, raw));
-            }
-            let m = &self.motors[lead];
-            if (m.target - m.pos).abs() < 2.0 && m.vel.abs() < 5.0 {
-                self.end_homing(home::FOUND);
-            }
-        }
-    }
-
-    fn gauss(&mut self) -> f64 {
-        // Box–Muller from the seeded generator
-        let u1 = self.rng.f64().max(1e-300);
-        let u2 = self.rng.f64();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
-
-    fn hall_raw(&mut self, axis: usize) -> u16 {
-        let noise = self.gauss() * self.cfg.hall_noise;
-        if self.hall_missing[axis] {
-            return 0; // an unplugged input, pulled low
-        }
-        let base = 2048.0;
-        let out = self.motors[LEAD_MOTORS[axis]].out;
-        let x = (out - self.truth.hall_origin_counts[axis]) / self.cfg.hall_width_counts;
-        let v = base + self.cfg.hall_amplitude * (-x * x).exp() + noise;
-        v.round().clamp(1.0, 4094.0) as u16
-    }
-
-    fn telemetry(&mut self) -> Telemetry {
-        let mut motors = [MotorTelemetry::default(); 6];
-        let on = self.drives_on();
-        for (i, slot) in motors.iter_mut().enumerate() {
-            let noise = self.gauss() * self.cfg.magnetic_noise_counts;
-            let moved = self.physical_moved(i);
-            let m = &mut self.motors[i];
-            let (magnitude, diag_bits) = if m.encoder_loss {
-                (0, diag::COF)
-            } else if m.weak_magnet {
-                (700, diag::OCF | diag::COMP_HIGH)
-            } else {
-                (4000, diag::OCF)
-            };
-            if !m.encoder_loss {
-                m.mag_counts = (moved + m.slip + noise).round() as i32;
-            }
-            let absolute = self.abs0[i] + f64::from(m.mag_counts) + self.truth.magnet_zero_angle[i];
-            let angle = absolute.rem_euclid(MAGNETIC_CPT) as u16 & 0x3fff;
-            *slot = MotorTelemetry {
-                motor_counts: (m.pos * self.cfg.motor_cpt / MAGNETIC_CPT).round() as i32,
-                magnetic_counts: m.mag_counts,
-                magnetic_angle: angle,
-                magnitude,
-                diag: diag_bits,
-                current_ma: m.current_ma.round() as i16,
-                state: if !on {
-                    0
-                } else if m.stalled_for_us > 0 {
-                    3
-                } else if m.vel.abs() > 1.0 {
-                    2
-                } else {
-                    1
-                },
-            };
-        }
-        let hall = [self.hall_raw(0), self.hall_raw(1)];
-        Telemetry {
-            unit_time_us: self.now_us as u32,
-            state: self.state,
-            fault_bits: self.fault_bits,
-            reason: self.reason,
-            last_seq: self.session.and_then(|s| s.last_seq).unwrap_or(0),
-            flags: if self.referenced { flags::REFERENCED } else { 0 },
-            motors,
-            hall,
-        }
-    }
-}
-
-fn apply_target(m: &mut SimMotor, t: &MotorTarget, max: f64) {
-    m.target = f64::from(t.position_counts);
-    m.vel_limit = f64::from(t.max_velocity_cps).min(max);
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::protocol::{decode_report, encode_command};
+    use crate::protocol::{
+        Command, Frame, MotorTarget, Report, StreamDecoder, Telemetry, decode_report, diag, encode_command, fault, flags, home, reason,
+    };
 
     /// The console's side, by hand: a handshake, then commands in its session.
     struct Console {
@@ -1025,7 +624,7 @@ mod tests {
             self.reports(unit)
                 .into_iter()
                 .rev()
-                .find_map(|r| if let Report::Telemetry(t) = r { Some(*t) } else { None })
+                .find_map(|r| if let Report::Telemetry(t) = r { Some(t) } else { None })
                 .expect("telemetry")
         }
     }
@@ -1123,7 +722,7 @@ mod tests {
         assert_eq!(u.state(), UnitState::Enabled);
         u.receive(&encode_command(11, s, &Command::Disable));
         assert_eq!(u.state(), UnitState::Idle);
-        assert_eq!(u.foreign_frames, 2);
+        assert_eq!(u.counters().foreign_frames, 2);
     }
 
     #[test]
@@ -1158,7 +757,7 @@ mod tests {
                 .iter()
                 .all(|f| !matches!(f.message, Report::HelloReply { .. }))
         );
-        assert_eq!(u.replayed_hellos, 1);
+        assert_eq!(u.counters().replayed_hellos, 1);
         // and a command of the current session at seq 1 (its window is its own)
         second.send(&mut u, Command::Enable);
         assert_eq!(u.state(), UnitState::Enabled);
@@ -1172,14 +771,14 @@ mod tests {
         let mut u = SimUnit::new(SimConfig::default(), 7);
         let hello = |n: u64| encode_command(0, 0, &Command::Hello { nonce: n });
         u.receive_datagram(1, &hello(1));
-        let session = u.session.unwrap().id;
+        let session = u.unit.session_id().unwrap();
         u.take_output();
         u.receive_datagram(1, &encode_command(1, session, &Command::Enable));
         // another sender's Hello is ignored, its garbage too
         u.receive_datagram(2, &hello(2));
         u.receive_datagram(2, &[1, 2, 3, 0]);
         assert_eq!(u.session_peer(), Some(1));
-        assert_eq!((u.refused_hellos, u.state()), (1, UnitState::Enabled));
+        assert_eq!((u.counters().refused_hellos, u.state()), (1, UnitState::Enabled));
         // an unterminated datagram does not swallow the next one
         u.receive_datagram(1, &hello(1)[..4]);
         u.receive_datagram(1, &encode_command(2, session, &Command::Disable));
@@ -1199,7 +798,7 @@ mod tests {
             u.receive(&junk);
         }
         u.receive(&[0]);
-        assert!(u.rejected_frames > 0);
+        assert!(u.counters().rejected_frames > 0);
         u.receive(&encode_command(1, 0, &Command::Hello { nonce: 9 }));
         assert!(matches!(Console::new().reports(&mut u)[0], Report::HelloReply { .. }));
     }

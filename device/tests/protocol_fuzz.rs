@@ -46,11 +46,11 @@ fn sample_messages(rng: &mut Rng) -> Vec<Result<Command, Report>> {
         Ok(Command::EStop),
         Ok(Command::MotorTargets(std::array::from_fn(|_| t(rng)))),
         Ok(Command::Home { axis: 0, target: t(rng) }),
-        Err(Report::Telemetry(Box::new(telemetry))),
+        Err(Report::Telemetry(telemetry)),
         Ok(Command::Hello { nonce: rng.next() }),
         Err(Report::HelloReply {
             protocol_version: 2,
-            serial: "DSX-0042".into(),
+            serial: serial("DSX-0042").unwrap(),
             firmware: [2, 1, 0],
             boot_id: rng.next() as u32 | 1,
             nonce: rng.next(),

@@ -114,14 +114,14 @@ pub fn vectors() -> Vec<(&'static str, u16, u32, Result<Command, Report>)> {
             s,
             Err(Report::HelloReply {
                 protocol_version: 2,
-                serial: "DSX-0001".into(),
+                serial: serial("DSX-0001").unwrap(),
                 firmware: [1, 0, 2],
                 boot_id: 0xcafe_0001,
                 nonce: 0x0123_4567_89ab_cdef,
                 simulated: false,
             }),
         ),
-        ("telemetry", 258, s, Err(Report::Telemetry(Box::new(telemetry)))),
+        ("telemetry", 258, s, Err(Report::Telemetry(telemetry))),
         (
             "nack",
             9,
@@ -152,8 +152,8 @@ fn hex(b: &[u8]) -> String {
 
 fn encoded(seq: u16, session: u32, m: &Result<Command, Report>) -> (Vec<u8>, Vec<u8>) {
     match m {
-        Ok(c) => (command_frame(seq, session, c), encode_command(seq, session, c)),
-        Err(r) => (report_frame(seq, session, r), encode_report(seq, session, r)),
+        Ok(c) => (command_frame(seq, session, c).to_vec(), encode_command(seq, session, c)),
+        Err(r) => (report_frame(seq, session, r).to_vec(), encode_report(seq, session, r)),
     }
 }
 

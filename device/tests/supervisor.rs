@@ -191,7 +191,10 @@ fn corrupted_duplicated_and_delayed_frames_do_not_move_the_robot_wrongly() {
     let s = r.run(4000, Some(&target()));
     assert!(s.faults.is_empty(), "{:?}", s.faults);
     assert!(close(&s.measured.unwrap(), &target(), 5e-3), "{:?}", s.measured);
-    assert!(r.unit().rejected_frames > 100, "corrupted frames reached and were rejected");
+    assert!(
+        r.unit().counters().rejected_frames > 100,
+        "corrupted frames reached and were rejected"
+    );
     assert!(r.dev.link().bad_frames > 100);
 }
 

@@ -18,12 +18,18 @@
 //! `crate::sim`).
 //!
 //! Framing, integrity and encoding use the embedded ecosystem's crates
-//! (`cobs`, `crc`, `postcard`), so firmware can use the same ones or their C
-//! equivalents.
+//! (`cobs`, `crc`, `postcard`). The crate is `no_std` and allocates
+//! nothing: frames are built in fixed buffers ([`WireFrame`]), the serial
+//! number is a `heapless` string, so the unit's firmware
+//! (`firmware/`) and the console's `device` crate use this one code. The
+//! `alloc` feature adds `Vec`-returning conveniences for the console.
 
 // A parser of outside input: no unwrap, no unchecked index (a crafted
 // input must give an error, never a panic).
 #![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::indexing_slicing))]
+#![no_std]
+#[cfg(feature = "alloc")]
+extern crate alloc;
 
 use serde::{Deserialize, Serialize};
 
@@ -43,6 +49,22 @@ pub const MAX_WIRE: usize = MAX_FRAME + MAX_FRAME / 254 + 1 + 1;
 /// A unit's serial number: 1 to this many bytes of UTF-8.
 pub const MAX_SERIAL_BYTES: usize = 32;
 
+/// A unit's serial number, as the HelloReply carries it.
+pub type Serial = heapless::String<MAX_SERIAL_BYTES>;
+/// One frame as it goes on the wire: COBS bytes and the 0x00.
+pub type WireFrame = heapless::Vec<u8, MAX_WIRE>;
+/// One decoded frame (before COBS).
+pub type RawFrame = heapless::Vec<u8, MAX_FRAME>;
+
+/// `s` as a [`Serial`], if it is 1 to [`MAX_SERIAL_BYTES`] bytes.
+#[must_use]
+pub fn serial(s: &str) -> Option<Serial> {
+    if s.is_empty() {
+        return None;
+    }
+    Serial::try_from(s).ok()
+}
+
 const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 
 /// Magnetic encoder (AS5048B) diagnostics, as the chip reports them.
@@ -51,10 +73,12 @@ pub mod diag {
     pub const OCF: u8 = 0x01;
     /// CORDIC overflow: the angle is invalid.
     pub const COF: u8 = 0x02;
-    /// Magnetic field too weak.
-    pub const COMP_HIGH: u8 = 0x04;
-    /// Magnetic field too strong.
-    pub const COMP_LOW: u8 = 0x08;
+    /// COMP low (bit 2): the gain is at its minimum, the magnetic field
+    /// too strong.
+    pub const COMP_LOW: u8 = 0x04;
+    /// COMP high (bit 3): the gain is at its maximum, the magnetic field
+    /// too weak.
+    pub const COMP_HIGH: u8 = 0x08;
 }
 
 /// Unit fault bits (`Telemetry::fault_bits`).
@@ -215,7 +239,7 @@ pub enum Report {
     /// header; `nonce` is the Hello's, echoed.
     HelloReply {
         protocol_version: u8,
-        serial: String,
+        serial: Serial,
         firmware: [u8; 3],
         /// Differs at every power-up (never 0).
         boot_id: u32,
@@ -223,7 +247,7 @@ pub enum Report {
         /// A simulated unit, not hardware.
         simulated: bool,
     },
-    Telemetry(Box<Telemetry>),
+    Telemetry(Telemetry),
     /// A command refused; `reason` says why ([`nack`]).
     Nack {
         seq: u16,
@@ -303,12 +327,17 @@ pub struct Frame<M> {
 /// kind byte replaces postcard's variant index so that it is stable.
 trait Wire: Sized {
     fn kind_of(&self) -> u8;
-    fn encode_body(&self) -> Vec<u8>;
+    /// Writes the body into `out`; its length.
+    fn encode_body(&self, out: &mut [u8; MAX_BODY]) -> usize;
     fn decode_body(kind: u8, body: &[u8]) -> Result<Self, FrameError>;
 }
 
-fn body<T: Serialize>(v: &T) -> Vec<u8> {
-    postcard::to_allocvec(v).expect("in-memory encoding cannot fail")
+/// Encodes `v` into `out`; its length. Every message's body fits
+/// [`MAX_BODY`] (`the_largest_frame_fits_the_stated_limits`), so the only
+/// failure, a buffer too small, cannot happen: it would give an empty body,
+/// which the peer refuses.
+fn body<T: Serialize>(v: &T, out: &mut [u8; MAX_BODY]) -> usize {
+    postcard::to_slice(v, out).map_or(0, |b| b.len())
 }
 
 /// The value `bytes` encode, if they are exactly its canonical encoding:
@@ -316,8 +345,16 @@ fn body<T: Serialize>(v: &T) -> Vec<u8> {
 /// itself accepts over-long varints such as `80 00` for 0; the protocol
 /// does not).
 fn exact<'a, T: Deserialize<'a> + Serialize>(kind: u8, bytes: &'a [u8]) -> Result<T, FrameError> {
+    let mut again = [0u8; MAX_BODY];
     match postcard::take_from_bytes::<T>(bytes) {
-        Ok((v, [])) if body(&v) == bytes => Ok(v),
+        Ok((v, [])) => {
+            let n = body(&v, &mut again);
+            if again.get(..n) == Some(bytes) {
+                Ok(v)
+            } else {
+                Err(FrameError::Body(kind))
+            }
+        }
         _ => Err(FrameError::Body(kind)),
     }
 }
@@ -326,14 +363,12 @@ impl Wire for Command {
     fn kind_of(&self) -> u8 {
         self.kind()
     }
-    fn encode_body(&self) -> Vec<u8> {
+    fn encode_body(&self, out: &mut [u8; MAX_BODY]) -> usize {
         match self {
-            Command::Heartbeat | Command::Enable | Command::Disable | Command::EStop | Command::ResetEStop | Command::MarkReferenced => {
-                Vec::new()
-            }
-            Command::Hello { nonce } => body(nonce),
-            Command::MotorTargets(t) => body(t),
-            Command::Home { axis, target } => body(&(axis, target)),
+            Command::Heartbeat | Command::Enable | Command::Disable | Command::EStop | Command::ResetEStop | Command::MarkReferenced => 0,
+            Command::Hello { nonce } => body(nonce, out),
+            Command::MotorTargets(t) => body(t, out),
+            Command::Home { axis, target } => body(&(axis, target), out),
         }
     }
     fn decode_body(kind: u8, b: &[u8]) -> Result<Self, FrameError> {
@@ -363,7 +398,7 @@ impl Wire for Report {
     fn kind_of(&self) -> u8 {
         self.kind()
     }
-    fn encode_body(&self) -> Vec<u8> {
+    fn encode_body(&self, out: &mut [u8; MAX_BODY]) -> usize {
         match self {
             Report::HelloReply {
                 protocol_version,
@@ -372,22 +407,22 @@ impl Wire for Report {
                 boot_id,
                 nonce,
                 simulated,
-            } => body(&(protocol_version, serial, firmware, boot_id, nonce, simulated)),
-            Report::Telemetry(t) => body(t.as_ref()),
-            Report::Nack { seq, reason } => body(&(seq, reason)),
+            } => body(&(protocol_version, serial, firmware, boot_id, nonce, simulated), out),
+            Report::Telemetry(t) => body(t, out),
+            Report::Nack { seq, reason } => body(&(seq, reason), out),
             Report::HomeResult {
                 axis,
                 outcome,
                 peak_counts,
                 amplitude,
                 samples,
-            } => body(&(axis, outcome, peak_counts, amplitude, samples)),
+            } => body(&(axis, outcome, peak_counts, amplitude, samples), out),
         }
     }
     fn decode_body(kind: u8, b: &[u8]) -> Result<Self, FrameError> {
         match kind {
             0x81 => {
-                let (protocol_version, serial, firmware, boot_id, nonce, simulated): (u8, String, [u8; 3], u32, u64, bool) =
+                let (protocol_version, serial, firmware, boot_id, nonce, simulated): (u8, Serial, [u8; 3], u32, u64, bool) =
                     exact(kind, b)?;
                 if serial.is_empty() || serial.len() > MAX_SERIAL_BYTES || boot_id == 0 {
                     return Err(FrameError::Body(kind));
@@ -406,7 +441,7 @@ impl Wire for Report {
                 if t.motors.iter().any(|m| m.magnetic_angle > 0x3fff || m.state > 3) {
                     return Err(FrameError::Body(kind));
                 }
-                Ok(Report::Telemetry(Box::new(t)))
+                Ok(Report::Telemetry(t))
             }
             0x83 => {
                 let (seq, reason): (u16, u16) = exact(kind, b)?;
@@ -430,22 +465,31 @@ impl Wire for Report {
     }
 }
 
-fn frame_bytes<M: Wire>(seq: u16, session: u32, m: &M) -> Vec<u8> {
-    let mut raw = Vec::with_capacity(64);
-    raw.push(PROTOCOL_VERSION);
-    raw.extend_from_slice(&seq.to_le_bytes());
-    raw.extend_from_slice(&session.to_le_bytes());
-    raw.push(m.kind_of());
-    raw.extend_from_slice(&m.encode_body());
+fn frame_bytes<M: Wire>(seq: u16, session: u32, m: &M) -> RawFrame {
+    let mut header = [0u8; HEADER];
+    header[0] = PROTOCOL_VERSION;
+    header[1..3].copy_from_slice(&seq.to_le_bytes());
+    header[3..7].copy_from_slice(&session.to_le_bytes());
+    header[7] = m.kind_of();
+    let mut b = [0u8; MAX_BODY];
+    let n = m.encode_body(&mut b);
+    let mut raw = RawFrame::new();
+    // header + body + crc <= MAX_FRAME by construction (n <= MAX_BODY)
+    let _ = raw.extend_from_slice(&header);
+    let _ = raw.extend_from_slice(b.get(..n).unwrap_or_default());
     let crc = CRC.checksum(&raw);
-    raw.extend_from_slice(&crc.to_le_bytes());
+    let _ = raw.extend_from_slice(&crc.to_le_bytes());
     raw
 }
 
-fn wire<M: Wire>(seq: u16, session: u32, m: &M) -> Vec<u8> {
-    let mut out = cobs::encode_vec(&frame_bytes(seq, session, m));
-    out.push(0);
-    out
+fn wire<M: Wire>(seq: u16, session: u32, m: &M) -> WireFrame {
+    let raw = frame_bytes(seq, session, m);
+    let mut out = [0u8; MAX_WIRE];
+    let n = cobs::encode(&raw, &mut out);
+    let mut w = WireFrame::new();
+    let _ = w.extend_from_slice(out.get(..n).unwrap_or_default());
+    let _ = w.push(0);
+    w
 }
 
 fn parse<M: Wire>(raw: &[u8]) -> Result<Frame<M>, FrameError> {
@@ -474,26 +518,40 @@ fn parse<M: Wire>(raw: &[u8]) -> Result<Frame<M>, FrameError> {
 
 /// The decoded frame (before COBS) of a command, for documentation and tests.
 #[must_use]
-pub fn command_frame(seq: u16, session: u32, c: &Command) -> Vec<u8> {
+pub fn command_frame(seq: u16, session: u32, c: &Command) -> RawFrame {
     frame_bytes(seq, session, c)
 }
 
 /// The decoded frame (before COBS) of a report.
 #[must_use]
-pub fn report_frame(seq: u16, session: u32, r: &Report) -> Vec<u8> {
+pub fn report_frame(seq: u16, session: u32, r: &Report) -> RawFrame {
     frame_bytes(seq, session, r)
 }
 
 /// Bytes on the wire for a command: COBS-encoded frame and the 0x00 delimiter.
 #[must_use]
-pub fn encode_command(seq: u16, session: u32, c: &Command) -> Vec<u8> {
+pub fn wire_command(seq: u16, session: u32, c: &Command) -> WireFrame {
     wire(seq, session, c)
 }
 
 /// Bytes on the wire for a report.
 #[must_use]
-pub fn encode_report(seq: u16, session: u32, r: &Report) -> Vec<u8> {
+pub fn wire_report(seq: u16, session: u32, r: &Report) -> WireFrame {
     wire(seq, session, r)
+}
+
+/// [`wire_command`] as a `Vec`.
+#[cfg(feature = "alloc")]
+#[must_use]
+pub fn encode_command(seq: u16, session: u32, c: &Command) -> alloc::vec::Vec<u8> {
+    wire(seq, session, c).to_vec()
+}
+
+/// [`wire_report`] as a `Vec`.
+#[cfg(feature = "alloc")]
+#[must_use]
+pub fn encode_report(seq: u16, session: u32, r: &Report) -> alloc::vec::Vec<u8> {
+    wire(seq, session, r).to_vec()
 }
 
 /// The one wire frame a UDP datagram must hold: its bytes before the
@@ -514,7 +572,8 @@ pub fn datagram_frame(datagram: &[u8]) -> Result<&[u8], FrameError> {
 /// # Errors
 /// [`FrameError`] for anything that is not one valid command frame.
 pub fn decode_command(encoded: &[u8]) -> Result<Frame<Command>, FrameError> {
-    parse(&unstuff(encoded)?)
+    let mut raw = [0u8; MAX_WIRE];
+    parse(unstuff(encoded, &mut raw)?)
 }
 
 /// Decodes one COBS-encoded report frame (without its delimiter).
@@ -522,17 +581,21 @@ pub fn decode_command(encoded: &[u8]) -> Result<Frame<Command>, FrameError> {
 /// # Errors
 /// [`FrameError`] for anything that is not one valid report frame.
 pub fn decode_report(encoded: &[u8]) -> Result<Frame<Report>, FrameError> {
-    parse(&unstuff(encoded)?)
+    let mut raw = [0u8; MAX_WIRE];
+    parse(unstuff(encoded, &mut raw)?)
 }
 
-fn unstuff(encoded: &[u8]) -> Result<Vec<u8>, FrameError> {
+fn unstuff<'a>(encoded: &[u8], raw: &'a mut [u8; MAX_WIRE]) -> Result<&'a [u8], FrameError> {
     if encoded.len() > MAX_WIRE - 1 {
         return Err(FrameError::TooLong);
     }
     if encoded.contains(&0) {
         return Err(FrameError::Cobs);
     }
-    cobs::decode_vec(encoded).map_err(|_| FrameError::Cobs)
+    match cobs::decode(encoded, raw) {
+        Ok(r) => raw.get(..r.frame_size()).ok_or(FrameError::Cobs),
+        Err(_) => Err(FrameError::Cobs),
+    }
 }
 
 /// Splits a byte stream at 0x00 delimiters and decodes each frame. Garbage
@@ -540,7 +603,7 @@ fn unstuff(encoded: &[u8]) -> Result<Vec<u8>, FrameError> {
 /// delimiter.
 #[derive(Debug, Default)]
 pub struct StreamDecoder {
-    buf: Vec<u8>,
+    buf: heapless::Vec<u8, { MAX_WIRE - 1 }>,
     overflow: bool,
 }
 
@@ -562,27 +625,25 @@ impl StreamDecoder {
                 }
                 self.buf.clear();
                 self.overflow = false;
-            } else if !self.overflow {
-                if self.buf.len() >= MAX_WIRE - 1 {
-                    self.overflow = true;
-                    self.buf.clear();
-                } else {
-                    self.buf.push(b);
-                }
+            } else if !self.overflow && self.buf.push(b).is_err() {
+                self.overflow = true;
+                self.buf.clear();
             }
         }
     }
 
     /// Feeds bytes and decodes the commands among them.
-    pub fn commands(&mut self, bytes: &[u8]) -> Vec<Result<Frame<Command>, FrameError>> {
-        let mut out = Vec::new();
+    #[cfg(feature = "alloc")]
+    pub fn commands(&mut self, bytes: &[u8]) -> alloc::vec::Vec<Result<Frame<Command>, FrameError>> {
+        let mut out = alloc::vec::Vec::new();
         self.push(bytes, |f| out.push(f.and_then(decode_command)));
         out
     }
 
     /// Feeds bytes and decodes the reports among them.
-    pub fn reports(&mut self, bytes: &[u8]) -> Vec<Result<Frame<Report>, FrameError>> {
-        let mut out = Vec::new();
+    #[cfg(feature = "alloc")]
+    pub fn reports(&mut self, bytes: &[u8]) -> alloc::vec::Vec<Result<Frame<Report>, FrameError>> {
+        let mut out = alloc::vec::Vec::new();
         self.push(bytes, |f| out.push(f.and_then(decode_report)));
         out
     }
@@ -590,7 +651,10 @@ impl StreamDecoder {
 
 #[cfg(test)]
 mod tests {
+    extern crate std;
     use super::*;
+    use std::vec;
+    use std::vec::Vec;
 
     pub(crate) fn sample_telemetry() -> Telemetry {
         Telemetry {
@@ -600,7 +664,7 @@ mod tests {
             reason: reason::NONE,
             last_seq: 41,
             flags: flags::REFERENCED,
-            motors: std::array::from_fn(|i| MotorTelemetry {
+            motors: core::array::from_fn(|i| MotorTelemetry {
                 motor_counts: 1000 * i as i32 - 2500,
                 magnetic_counts: 8000 * i as i32 - 20000,
                 magnetic_angle: (i as u16 * 3001) & 0x3fff,
@@ -623,7 +687,7 @@ mod tests {
             Command::Disable,
             Command::EStop,
             Command::ResetEStop,
-            Command::MotorTargets(std::array::from_fn(|i| MotorTarget {
+            Command::MotorTargets(core::array::from_fn(|i| MotorTarget {
                 position_counts: -7 + 100_000 * i as i32,
                 max_velocity_cps: 50_000,
             })),
@@ -636,7 +700,7 @@ mod tests {
             },
         ];
         for (seq, c) in cmds.iter().enumerate() {
-            let w = encode_command(seq as u16, 0xdead_beef, c);
+            let w = wire_command(seq as u16, 0xdead_beef, c);
             assert_eq!(w.last(), Some(&0));
             assert!(!w[..w.len() - 1].contains(&0));
             let f = decode_command(&w[..w.len() - 1]).unwrap();
@@ -652,13 +716,13 @@ mod tests {
         let reps = [
             Report::HelloReply {
                 protocol_version: 2,
-                serial: "DSX-0001".into(),
+                serial: serial("DSX-0001").unwrap(),
                 firmware: [1, 2, 3],
                 boot_id: 7,
                 nonce: 1 << 40,
                 simulated: false,
             },
-            Report::Telemetry(Box::new(sample_telemetry())),
+            Report::Telemetry(sample_telemetry()),
             Report::Nack {
                 seq: 9,
                 reason: nack::ESTOPPED,
@@ -672,7 +736,7 @@ mod tests {
             },
         ];
         for r in &reps {
-            let w = encode_report(65535, 42, r);
+            let w = wire_report(65535, 42, r);
             let f = decode_report(&w[..w.len() - 1]).unwrap();
             assert_eq!(f.message, *r);
             assert_eq!((f.seq, f.session), (65535, 42));
@@ -692,14 +756,15 @@ mod tests {
     #[test]
     fn stream_decoder_splits_and_survives_garbage() {
         let mut bytes = vec![1, 2, 3, 0]; // garbage frame
-        bytes.extend(encode_command(1, 5, &Command::Heartbeat));
+        bytes.extend_from_slice(&wire_command(1, 5, &Command::Heartbeat));
         bytes.extend(vec![7u8; 2000]); // over-long run
         bytes.push(0);
-        bytes.extend(encode_command(2, 5, &Command::Enable));
+        bytes.extend_from_slice(&wire_command(2, 5, &Command::Enable));
         let mut d = StreamDecoder::new();
         // fed in two pieces, split mid-frame
-        let mut got = d.commands(&bytes[..10]);
-        got.extend(d.commands(&bytes[10..]));
+        let mut got = Vec::new();
+        d.push(&bytes[..10], |f| got.push(f.and_then(decode_command)));
+        d.push(&bytes[10..], |f| got.push(f.and_then(decode_command)));
         assert_eq!(got.len(), 4);
         assert!(got[0].is_err());
         assert_eq!(got[1].as_ref().unwrap().message, Command::Heartbeat);
@@ -732,10 +797,10 @@ mod tests {
 
     #[test]
     fn a_datagram_holds_exactly_one_frame() {
-        let w = encode_command(1, 3, &Command::Heartbeat);
+        let w = wire_command(1, 3, &Command::Heartbeat);
         assert_eq!(datagram_frame(&w), Ok(&w[..w.len() - 1]));
         assert_eq!(datagram_frame(&w[..w.len() - 1]), Err(FrameError::Datagram), "unterminated");
-        let mut two = w.clone();
+        let mut two = w.to_vec();
         two.extend_from_slice(&w);
         assert_eq!(datagram_frame(&two), Err(FrameError::Datagram), "two frames");
         assert_eq!(datagram_frame(&[0]), Err(FrameError::Datagram), "empty");
@@ -744,10 +809,10 @@ mod tests {
 
     #[test]
     fn the_largest_frame_fits_the_stated_limits() {
-        let serial: String = "S".repeat(MAX_SERIAL_BYTES);
+        let long: std::string::String = "S".repeat(MAX_SERIAL_BYTES);
         let r = Report::HelloReply {
             protocol_version: PROTOCOL_VERSION,
-            serial,
+            serial: serial(&long).unwrap(),
             firmware: [255; 3],
             boot_id: u32::MAX,
             nonce: u64::MAX,
@@ -761,21 +826,20 @@ mod tests {
             m.magnetic_counts = i32::MIN;
             m.current_ma = i16::MIN;
         }
-        for m in [Report::Telemetry(Box::new(t)), r] {
+        for m in [Report::Telemetry(t), r.clone()] {
             let f = report_frame(u16::MAX, u32::MAX, &m);
             assert!(f.len() <= MAX_FRAME, "{} bytes", f.len());
-            assert!(encode_report(u16::MAX, u32::MAX, &m).len() <= MAX_WIRE);
+            assert!(wire_report(u16::MAX, u32::MAX, &m).len() <= MAX_WIRE);
         }
-        // a serial of 33 bytes is refused
-        let long = Report::HelloReply {
-            protocol_version: PROTOCOL_VERSION,
-            serial: "S".repeat(MAX_SERIAL_BYTES + 1),
-            firmware: [0; 3],
-            boot_id: 1,
-            nonce: 0,
-            simulated: false,
-        };
-        let w = encode_report(0, 1, &long);
-        assert_eq!(decode_report(&w[..w.len() - 1]), Err(FrameError::Body(0x81)));
+        // a serial of 33 bytes does not fit, and is refused on the wire
+        assert_eq!(serial(&"S".repeat(MAX_SERIAL_BYTES + 1)), None);
+        let mut raw = report_frame(0, 1, &r);
+        raw.truncate(raw.len() - 4);
+        let at = raw.iter().position(|&b| b == MAX_SERIAL_BYTES as u8).unwrap();
+        raw[at] += 1;
+        raw.insert(at + 1, b'S').unwrap();
+        let crc = CRC.checksum(&raw);
+        raw.extend_from_slice(&crc.to_le_bytes()).unwrap();
+        assert_eq!(parse::<Report>(&raw), Err(FrameError::Body(0x81)));
     }
 }

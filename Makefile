@@ -1,6 +1,6 @@
 # The two commands of the README. Each first checks for the system packages
 # the build needs and installs what is missing.
-.PHONY: run test bench deps rtcheck imports fuzz
+.PHONY: run test bench deps rtcheck imports fuzz firmware
 
 deps:
 	@bash scripts/ensure-deps.sh
@@ -10,9 +10,18 @@ run: deps
 	cargo run --release --locked -p dissector-console
 
 # Every test of the workspace: unit, property, integration (the real binary),
-# and each benchmark once as a smoke test.
+# each benchmark once as a smoke test, and the console against the unit's
+# firmware in QEMU (device/tests/firmware.rs: REQUIRE_QEMU makes a missing
+# QEMU a failure, not a skip).
 test: deps
-	cargo test --workspace --all-targets --locked
+	REQUIRE_QEMU=1 cargo test --workspace --all-targets --locked
+
+# The unit's firmware, both targets (firmware/, its own workspace, built for
+# thumbv7em-none-eabihf): the QEMU mps2-an386 image and the STM32G474 board;
+# then their flash and RAM sizes.
+firmware: deps
+	cd firmware && cargo build --release --locked
+	@bash scripts/firmware-size.sh
 
 # Speed figures: criterion groups, then per-solve percentiles.
 bench: deps

@@ -393,7 +393,7 @@ impl Homer {
         }
     }
 
-    fn thread_pitch(&self, segment: usize) -> f64 {
+    pub fn thread_pitch(&self, segment: usize) -> f64 {
         if segment == 0 {
             self.robot.transmission.proximal.thread_pitch_mm
         } else {

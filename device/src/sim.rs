@@ -20,9 +20,8 @@
 
 use crate::protocol::{self, UnitState};
 use dissector_core::{Joints, Robot};
-use dissector_plant::{DirLatch, Layout, Plant, PlantConfig};
+use dissector_plant::{Layout, Plant, PlantConfig, Simulation, mix, unit_seed};
 use dissector_unit::{Counters, Unit, UnitConfig};
-use std::cell::RefCell;
 
 /// Magnetic-encoder counts per turn (AS5048B).
 pub const MAGNETIC_CPT: f64 = 16384.0;
@@ -211,15 +210,9 @@ pub enum UnitFault {
 /// The simulated unit.
 pub struct SimUnit {
     cfg: SimConfig,
-    unit: Unit,
-    /// A `RefCell`: the unit's I/O handles reach the plant one at a time.
-    plant: RefCell<Plant>,
-    dirs: DirLatch,
+    /// The unit's logic and the plant, in lock step.
+    sim: Simulation,
     now_us: u64,
-    /// When the unit's next control step falls.
-    next_step_us: u64,
-    /// Where the plant's time stands.
-    plant_us: u64,
     /// Output position of each motor at power-up, output counts from the
     /// joint's zero (the physical pose the unit woke in).
     abs0: [f64; 6],
@@ -236,28 +229,13 @@ impl std::fmt::Debug for SimUnit {
         f.debug_struct("SimUnit")
             .field("serial", &self.cfg.serial)
             .field("now_us", &self.now_us)
-            .field("state", &self.unit.state())
+            .field("state", &self.sim.unit.state())
             .finish_non_exhaustive()
     }
 }
 
-/// A deterministic 64-bit mix (splitmix64), for seeds made of strings.
-fn mix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 fn identity_seed(serial: &str) -> u64 {
     serial.bytes().fold(0x5157_0001, |h, b| mix(h ^ u64::from(b)))
-}
-
-/// The seed of the unit's own generator (boot identifier, session numbers)
-/// at a power-up from `seed`.
-#[must_use]
-pub fn unit_seed(seed: u64) -> u64 {
-    mix(seed ^ 0xB007)
 }
 
 impl SimUnit {
@@ -318,12 +296,11 @@ impl SimUnit {
             power_on_joints: Joints::default(),
         };
         let mut unit = Self {
-            unit: Unit::new(cfg.unit_config(), unit_seed(seed)),
-            plant: RefCell::new(Plant::new(cfg.plant_config(), Layout::default(), seed)),
-            dirs: Default::default(),
+            sim: Simulation::new(
+                Unit::new(cfg.unit_config(), unit_seed(seed)),
+                Plant::new(cfg.plant_config(), Layout::default(), seed),
+            ),
             now_us: 0,
-            next_step_us: 0,
-            plant_us: 0,
             abs0: [0.0; 6],
             hall_moved_mm: [0.0; 2],
             silent_slip: [false; 6],
@@ -373,17 +350,15 @@ impl SimUnit {
         self.truth.power_on_joints = robot.joints_from_gear_outputs(&out_rad);
         self.truth.zero_counts = std::array::from_fn(|m| -self.truth.direction[m] * self.cfg.gear_ratio[m] * abs0[m]);
         self.place_hall_origins();
-        let layout = self.layout();
-        self.plant.get_mut().power_up(layout, seed);
-        self.unit = Unit::new(self.cfg.unit_config(), unit_seed(seed));
+        let mut plant = self.sim.plant.get_mut().clone();
+        plant.power_up(self.layout(), seed);
+        let mut unit = Unit::new(self.cfg.unit_config(), unit_seed(seed));
         for (m, &silent) in self.silent_slip.iter().enumerate() {
-            self.unit.set_slip_check(m, !silent);
+            unit.set_slip_check(m, !silent);
         }
-        self.dirs = Default::default();
+        self.sim = Simulation::new(unit, plant);
         self.out.clear();
-        // the unit starts counting from its power-up
-        self.next_step_us = self.now_us;
-        self.plant_us = self.now_us;
+        // the unit's clock starts at its power-up
         self.unit_time_base_us = self.now_us;
     }
 
@@ -395,13 +370,13 @@ impl SimUnit {
             self.truth.hall_origin_counts[a] = self.truth.zero_counts[lead] + self.truth.direction[lead] * moved;
         }
         let layout = self.layout();
-        self.plant.get_mut().layout = layout;
+        self.sim.plant.get_mut().layout = layout;
     }
 
     /// How far motor `m`'s output has physically moved since power-up,
     /// output counts.
     fn physical_moved(&self, m: usize) -> f64 {
-        self.plant.borrow().output_moved(m)
+        self.sim.plant.borrow().output_moved(m)
     }
 
     #[must_use]
@@ -414,7 +389,7 @@ impl SimUnit {
     }
     #[must_use]
     pub fn state(&self) -> UnitState {
-        self.unit.state()
+        self.sim.unit.state()
     }
     #[must_use]
     pub fn config(&self) -> &SimConfig {
@@ -423,43 +398,43 @@ impl SimUnit {
     /// What the unit dropped or refused.
     #[must_use]
     pub fn counters(&self) -> Counters {
-        self.unit.counters
+        self.sim.unit.counters
     }
     #[must_use]
     pub fn boot_id(&self) -> u32 {
-        self.unit.boot_id()
+        self.sim.unit.boot_id()
     }
     /// Sets this power-up's boot identifier (a unit run as a process draws
     /// it from the system's entropy, as hardware would: never twice the
     /// same, whatever its seed). 0 is not a boot identifier: ignored.
     pub fn set_boot_id(&mut self, id: u32) {
-        self.unit.set_boot_id(id);
+        self.sim.unit.set_boot_id(id);
     }
     #[must_use]
     pub fn referenced(&self) -> bool {
-        self.unit.referenced()
+        self.sim.unit.referenced()
     }
     /// The peer of the current session, if any (where replies and telemetry go).
     #[must_use]
     pub fn session_peer(&self) -> Option<u64> {
-        self.unit.session_peer()
+        self.sim.unit.session_peer()
     }
     /// True motor position (counts from power-up), for tests.
     #[must_use]
     pub fn motor_position_counts(&self, motor: usize) -> f64 {
-        self.plant.borrow().motor_position_counts(motor)
+        self.sim.plant.borrow().motor_position_counts(motor)
     }
     /// True gear-output position (motor counts from power-up, behind the
     /// backlash): where the tube really is, what an operator watching it
     /// sees.
     #[must_use]
     pub fn output_position_counts(&self, motor: usize) -> f64 {
-        self.plant.borrow().output_position_counts(motor)
+        self.sim.plant.borrow().output_position_counts(motor)
     }
     /// True motor velocity, for tests.
     #[must_use]
     pub fn motor_velocity_cps(&self, motor: usize) -> f64 {
-        self.plant.borrow().motor_velocity_cps(motor)
+        self.sim.plant.borrow().motor_velocity_cps(motor)
     }
     /// The calibration a perfect wizard would write for this unit (its
     /// magnets' true angles at the joints' zeros, its gears' true
@@ -493,19 +468,19 @@ impl SimUnit {
 
     pub fn inject(&mut self, f: UnitFault) {
         let set = |s: &mut Self, m: usize, f: fn(&mut dissector_plant::MotorFaults)| {
-            if let Some(faults) = s.plant.get_mut().faults_mut(m % 6) {
+            if let Some(faults) = s.sim.plant.get_mut().faults_mut(m % 6) {
                 f(faults);
             }
         };
         match f {
             UnitFault::Stall(m) => set(self, m, |f| f.stall = true),
             UnitFault::EncoderLoss(m) => set(self, m, |f| f.encoder_loss = true),
-            UnitFault::HallMissing(a) => self.plant.get_mut().hall_missing[a % 2] = true,
+            UnitFault::HallMissing(a) => self.sim.plant.get_mut().hall_missing[a % 2] = true,
             UnitFault::Slip(m) => set(self, m, |f| f.slipping = true),
             UnitFault::SilentSlip(m) => {
                 set(self, m, |f| f.slipping = true);
                 self.silent_slip[m % 6] = true;
-                self.unit.set_slip_check(m % 6, false);
+                self.sim.unit.set_slip_check(m % 6, false);
             }
             UnitFault::WeakMagnet(m) => set(self, m, |f| f.weak_magnet = true),
             UnitFault::ReversedEncoder(m) => {
@@ -533,7 +508,7 @@ impl SimUnit {
     pub fn receive(&mut self, bytes: &[u8]) {
         let now = self.unit_time(self.now_us);
         let out = &mut self.out;
-        self.unit.receive(now, bytes, &mut |b| out.extend_from_slice(b));
+        self.sim.receive(now, bytes, &mut |b| out.extend_from_slice(b));
     }
 
     /// One UDP datagram from `peer` (a number the port gives each sender):
@@ -541,7 +516,9 @@ impl SimUnit {
     pub fn receive_datagram(&mut self, peer: u64, datagram: &[u8]) {
         let now = self.unit_time(self.now_us);
         let out = &mut self.out;
-        self.unit.receive_datagram(now, peer, datagram, &mut |b| out.extend_from_slice(b));
+        self.sim
+            .unit
+            .receive_datagram(now, peer, datagram, &mut |b| out.extend_from_slice(b));
     }
 
     /// Bytes for the console produced so far (replies and telemetry).
@@ -552,22 +529,10 @@ impl SimUnit {
     /// Moves time on by `dt_us`: the plant and the unit's control steps
     /// (watchdog, faults, control, homing, telemetry).
     pub fn advance(&mut self, dt_us: u64) {
-        let end = self.now_us + dt_us;
-        let period = self.cfg.physics_period_us.clamp(50, 10_000);
-        while self.next_step_us <= end {
-            let t = self.next_step_us;
-            if t > self.plant_us {
-                self.plant.get_mut().step((t - self.plant_us) as u32);
-                self.plant_us = t;
-            }
-            self.now_us = t;
-            let now = self.unit_time(t);
-            let mut io = dissector_plant::io(&self.plant, &self.dirs);
-            let out = &mut self.out;
-            self.unit.step(now, &mut io, &mut |b| out.extend_from_slice(b));
-            self.next_step_us += period;
-        }
-        self.now_us = end;
+        self.now_us += dt_us;
+        let now = self.unit_time(self.now_us);
+        let out = &mut self.out;
+        self.sim.advance_to(now, &mut |b| out.extend_from_slice(b));
     }
 }
 
@@ -771,7 +736,7 @@ mod tests {
         let mut u = SimUnit::new(SimConfig::default(), 7);
         let hello = |n: u64| encode_command(0, 0, &Command::Hello { nonce: n });
         u.receive_datagram(1, &hello(1));
-        let session = u.unit.session_id().unwrap();
+        let session = u.sim.unit.session_id().unwrap();
         u.take_output();
         u.receive_datagram(1, &encode_command(1, session, &Command::Enable));
         // another sender's Hello is ignored, its garbage too

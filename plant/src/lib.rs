@@ -18,6 +18,7 @@
 
 use core::cell::RefCell;
 use dissector_protocol::diag;
+use dissector_unit::IoParts;
 use dissector_unit::as5048b::{self, As5048b};
 use dissector_unit::hal::{AnalogInput, CurrentSense, Io, QuadratureCounter};
 
@@ -427,5 +428,153 @@ pub fn io<'a>(plant: &'a RefCell<Plant>, dirs: &'a DirLatch) -> PlantIo<'a> {
         encoders: ENCODER_BUS.map(|(_, a)| As5048b::new(a)),
         hall: core::array::from_fn(part),
         current: core::array::from_fn(part),
+    }
+}
+
+// ---- the unit and the plant in lock step ----
+
+/// A deterministic 64-bit mix (splitmix64).
+#[must_use]
+pub const fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The seed of the unit's own generator (boot identifier, session numbers)
+/// at a simulated power-up from `seed`.
+#[must_use]
+pub const fn unit_seed(seed: u64) -> u64 {
+    mix(seed ^ 0xB007)
+}
+
+/// The layout of the unit demo mode ships a calibration for: at the
+/// joints' zero, magnets reading 0 there, gears turning with their motors.
+#[must_use]
+pub fn ideal_layout() -> Layout {
+    Layout {
+        direction: [1.0; 6],
+        ..Layout::default()
+    }
+}
+
+/// Where a [`StepTimer`] is told a step stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mark {
+    /// Before the plant's step.
+    Start,
+    /// The plant has stepped; the unit's step begins.
+    PlantDone,
+    /// The unit's step is done; of its time, this many ticks were spent in
+    /// the I/O calls (the simulated sensors and drives, which a real board
+    /// replaces with its peripherals).
+    UnitDone { io_ticks: u64 },
+}
+
+/// Told where each step stands (the firmware times its steps with it).
+pub trait StepTimer {
+    fn mark(&mut self, at: Mark);
+    /// A clock for timing the I/O calls; 0 when nobody times them.
+    fn ticks(&mut self) -> u64 {
+        0
+    }
+}
+impl StepTimer for () {
+    fn mark(&mut self, _: Mark) {}
+}
+
+/// The unit's I/O with the time spent in each call counted.
+struct Timed<'t, T: StepTimer, I> {
+    io: I,
+    timer: &'t mut T,
+    spent: u64,
+}
+
+impl<T: StepTimer, I: IoParts> Timed<'_, T, I> {
+    fn timed<R>(&mut self, f: impl FnOnce(&mut I) -> R) -> R {
+        let a = self.timer.ticks();
+        let r = f(&mut self.io);
+        self.spent += self.timer.ticks().saturating_sub(a);
+        r
+    }
+}
+
+impl<T: StepTimer, I: IoParts> IoParts for Timed<'_, T, I> {
+    fn motor_sensors(&mut self, i: usize) -> (u16, Option<as5048b::Reading>, i16) {
+        self.timed(|io| io.motor_sensors(i))
+    }
+    fn hall(&mut self, a: usize) -> u16 {
+        self.timed(|io| io.hall(a))
+    }
+    fn drive(&mut self, i: usize, fraction: f32) {
+        self.timed(|io| io.drive(i, fraction));
+    }
+}
+
+/// The unit's logic and the plant in lock step: at each control step the
+/// plant moves on to the step's time with the drive the unit last set, then
+/// the unit reads its sensors and drives. The console's simulator and the
+/// firmware's QEMU build both run this, so the same commands at the same
+/// times give the same bytes.
+pub struct Simulation {
+    pub unit: dissector_unit::Unit,
+    pub plant: RefCell<Plant>,
+    dirs: DirLatch,
+    next_step_us: u64,
+    plant_us: u64,
+    period_us: u32,
+}
+
+impl Simulation {
+    #[must_use]
+    pub fn new(unit: dissector_unit::Unit, plant: Plant) -> Self {
+        let period_us = unit.config().control_period_us.max(1);
+        Self {
+            unit,
+            plant: RefCell::new(plant),
+            dirs: Default::default(),
+            next_step_us: 0,
+            plant_us: 0,
+            period_us,
+        }
+    }
+
+    /// When the next control step falls (unit time, µs since power-up).
+    #[must_use]
+    pub fn next_step_us(&self) -> u64 {
+        self.next_step_us
+    }
+
+    /// Runs every control step due at or before `t_us`.
+    pub fn advance_to(&mut self, t_us: u64, out: &mut impl FnMut(&[u8])) {
+        self.advance_timed(t_us, out, &mut ());
+    }
+
+    /// [`Simulation::advance_to`], telling `timer` where each step stands.
+    pub fn advance_timed(&mut self, t_us: u64, out: &mut impl FnMut(&[u8]), timer: &mut impl StepTimer) {
+        while self.next_step_us <= t_us {
+            let t = self.next_step_us;
+            timer.mark(Mark::Start);
+            if t > self.plant_us {
+                self.plant.get_mut().step((t - self.plant_us).min(u64::from(u32::MAX)) as u32);
+                self.plant_us = t;
+            }
+            timer.mark(Mark::PlantDone);
+            let mut timed = Timed {
+                io: io(&self.plant, &self.dirs),
+                timer: &mut *timer,
+                spent: 0,
+            };
+            self.unit.step(t, &mut timed, out);
+            let io_ticks = timed.spent;
+            timer.mark(Mark::UnitDone { io_ticks });
+            self.next_step_us += u64::from(self.period_us);
+        }
+    }
+
+    /// Bytes of a serial line, received at `t_us` (after the steps due by then).
+    pub fn receive(&mut self, t_us: u64, bytes: &[u8], out: &mut impl FnMut(&[u8])) {
+        self.unit.receive(t_us, bytes, out);
     }
 }

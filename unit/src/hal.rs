@@ -36,6 +36,22 @@ pub trait Monotonic {
     fn now_us(&mut self) -> u64;
 }
 
+impl<T: QuadratureCounter + ?Sized> QuadratureCounter for &mut T {
+    fn count(&mut self) -> u16 {
+        T::count(self)
+    }
+}
+impl<T: AnalogInput + ?Sized> AnalogInput for &mut T {
+    fn read_raw(&mut self) -> u16 {
+        T::read_raw(self)
+    }
+}
+impl<T: CurrentSense + ?Sized> CurrentSense for &mut T {
+    fn current_ma(&mut self) -> i16 {
+        T::current_ma(self)
+    }
+}
+
 /// Everything the unit's logic touches in one control step, per motor and
 /// per lead axis.
 pub struct Io<Pwm, Dir, Qei, Bus, Hall, Cur> {

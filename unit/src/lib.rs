@@ -44,7 +44,7 @@ use dissector_protocol::{
 };
 use embedded_hal::digital::OutputPin;
 use embedded_hal::pwm::SetDutyCycle;
-use hal::{AnalogInput, CurrentSense, Hardware, Io, QuadratureCounter};
+use hal::{AnalogInput, CurrentSense, Io, QuadratureCounter};
 
 /// Magnetic-encoder counts per turn (AS5048B, 14 bit).
 pub const MAGNETIC_CPT: i32 = 16384;
@@ -530,10 +530,7 @@ impl Unit {
     /// One control step at `now_us` (every [`UnitConfig::control_period_us`]):
     /// reads every sensor, runs the watchdog and the fault checks, drives
     /// the motors, samples a homing sweep, and sends telemetry when due.
-    pub fn step<H>(&mut self, now_us: u64, io: &mut H, out: &mut impl FnMut(&[u8]))
-    where
-        H: Hardware + IoParts,
-    {
+    pub fn step<H: IoParts>(&mut self, now_us: u64, io: &mut H, out: &mut impl FnMut(&[u8])) {
         self.now_us = now_us;
         self.read_sensors(io);
         self.check_faults(out);
@@ -553,7 +550,7 @@ impl Unit {
         }
     }
 
-    fn read_sensors<H: Hardware + IoParts>(&mut self, io: &mut H) {
+    fn read_sensors<H: IoParts>(&mut self, io: &mut H) {
         let scale = i64::from(MAGNETIC_CPT / self.cfg.motor_cpt.max(1));
         let first = !self.started;
         self.started = true;
@@ -678,7 +675,7 @@ impl Unit {
         }
     }
 
-    fn drive<H: Hardware + IoParts>(&mut self, io: &mut H) {
+    fn drive<H: IoParts>(&mut self, io: &mut H) {
         let on = self.drives_on();
         let (gain, max) = (self.cfg.position_gain, self.cfg.max_velocity_cps.max(1.0));
         for i in 0..6 {
@@ -787,5 +784,18 @@ where
             let duty = libm::roundf(f.abs() * f32::from(max)) as u16;
             let _ = p.set_duty_cycle(duty.min(max));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+
+    #[test]
+    fn the_unit_fits_a_microcontrollers_ram() {
+        let size = core::mem::size_of::<Unit>();
+        std::eprintln!("Unit: {size} bytes");
+        assert!(size < 24 * 1024, "{size} bytes");
     }
 }

@@ -132,11 +132,14 @@ impl Sweep {
         if ((i64::from(tmin) - i64::from(xmin)) as f32) < 0.02 * span || ((i64::from(xmax) - i64::from(tmax)) as f32) < 0.02 * span {
             return Fit::AtEdge;
         }
-        if count < 5 {
+        if count < 5 || i64::from(xmax) - i64::from(xmin) > i64::from(i32::MAX / 2) {
             return Fit::NotAPeak;
         }
-        let centre = sum.div_euclid(i64::from(count));
+        // within [xmin, xmax], and every x - centre fits an i32: the
+        // differences convert to f32 in one instruction on the M4
+        let centre = sum.div_euclid(i64::from(count)) as i32;
         let scale = ((i64::from(tmax) - i64::from(tmin)) as f32 * 0.5).max(1.0);
+        let inv_scale = 1.0 / scale;
         // normal equations of y = a u^2 + b u + c, u = (x - centre) / scale
         let mut s = [0f32; 5]; // sums of u^0 … u^4
         let mut t = [0f32; 3]; // sums of y, u y, u^2 y
@@ -145,7 +148,7 @@ impl Sweep {
             if y < cut {
                 continue;
             }
-            let u = (i64::from(x) - centre) as f32 / scale;
+            let u = x.wrapping_sub(centre) as f32 * inv_scale;
             let u2 = u * u;
             s[0] += 1.0;
             s[1] += u;

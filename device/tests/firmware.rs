@@ -1,0 +1,466 @@
+//! The console's side against the unit's firmware itself: the
+//! `dissector-unit-qemu` image (firmware/qemu), built for the Cortex-M4 and
+//! run in QEMU's `mps2-an386`, its UART0 on a pseudo-terminal.
+//!
+//! - The same script of commands, at the same times, with the same seed,
+//!   gives the same bytes from the firmware (on the emulated Cortex-M4) as
+//!   from the console's simulator (on the host): one code path, the unit's
+//!   logic and the plant being the same crates.
+//! - The console's link, supervisor and homing connect to the firmware,
+//!   home it, enable, drive to a pose, and see the unit's watchdog stop the
+//!   drives when the console goes quiet: the checks of `tests/sim_link.rs`,
+//!   against the firmware.
+//!
+//! Needs `qemu-system-arm` and the `thumbv7em-none-eabihf` target (`make
+//! test` installs both). Without them the tests say so and pass, unless
+//! `REQUIRE_QEMU=1` (set by `make test`), where they fail.
+
+use dissector_core::{Joints, Robot};
+use dissector_device::homing::{Action, Homer, HomingConfig, HomingStatus, answer_from_truth};
+use dissector_device::link::{Link, LinkState, LinkTiming, SerialTransport};
+use dissector_device::protocol::{self, Command as Cmd, MotorTarget, Report, StreamDecoder, UnitState, encode_command, fault};
+use dissector_device::sim::{SimConfig, SimUnit};
+use dissector_device::supervisor::{Device, SupervisorConfig};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const SERIAL: &str = "QEMU-0001";
+
+/// The console's tick against the firmware: 4 ms. QEMU's model of the
+/// board's UART takes one byte per turn of the emulator's main loop, about
+/// 22 KB/s here (`command_throughput`), a 200 kbaud line; the console's
+/// targets every 1 ms (65 bytes a frame) would not fit, every 4 ms they do.
+const TICK: Duration = Duration::from_millis(4);
+
+fn firmware_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../firmware")
+}
+
+/// The firmware image, built if it is not (or is older than its sources:
+/// cargo decides). `None` when this machine cannot run it.
+fn firmware() -> Option<PathBuf> {
+    let have_qemu = Command::new("qemu-system-arm")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !have_qemu {
+        assert!(
+            std::env::var_os("REQUIRE_QEMU").is_none(),
+            "qemu-system-arm is not installed (make test installs it)"
+        );
+        eprintln!("skipped: qemu-system-arm is not installed");
+        return None;
+    }
+    let dir = firmware_dir();
+    let out = Command::new(env!("CARGO"))
+        .args(["build", "--release", "--locked", "-p", "dissector-unit-qemu"])
+        .current_dir(&dir)
+        .env_remove("RUSTFLAGS")
+        .env_remove("CARGO_TARGET_DIR")
+        .output()
+        .expect("cargo runs");
+    assert!(
+        out.status.success(),
+        "the firmware does not build:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    Some(dir.join("target/thumbv7em-none-eabihf/release/dissector-unit-qemu"))
+}
+
+struct Qemu(Child);
+impl Drop for Qemu {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn qemu(image: &Path, args: &[&str], serial: &str, icount: bool) -> Command {
+    let mut c = Command::new("qemu-system-arm");
+    c.args(["-machine", "mps2-an386", "-cpu", "cortex-m4", "-nographic", "-monitor", "none"]);
+    if icount {
+        // one instruction a nanosecond of virtual time: SysTick counts instructions
+        c.args(["-icount", "shift=0"]);
+    }
+    let mut semi = String::from("enable=on,target=native,arg=unit");
+    for a in args {
+        semi.push_str(",arg=");
+        semi.push_str(a);
+    }
+    c.args(["-semihosting-config", &semi, "-serial", serial, "-kernel"]).arg(image);
+    c
+}
+
+/// A script: the commands of one console session at given unit times. The
+/// session number is the unit's: the firmware and the simulator draw it from
+/// the same seed, so the script learns it from the simulator's reply.
+fn full_script(seed: u64) -> Vec<(u64, Vec<u8>)> {
+    let mut sim = twin(seed);
+    let hello = encode_command(0, 0, &Cmd::Hello { nonce: 0x1234_5678 });
+    let mut s = vec![(3_000, hello.clone())];
+    sim.advance(3_000);
+    sim.receive(&hello);
+    let mut d = StreamDecoder::new();
+    let session = d
+        .reports(&sim.take_output())
+        .into_iter()
+        .filter_map(Result::ok)
+        .find(|f| matches!(f.message, Report::HelloReply { .. }))
+        .expect("a HelloReply")
+        .session;
+    let mut seq = 0u16;
+    let mut cmd = |t: u64, c: Cmd, s: &mut Vec<(u64, Vec<u8>)>| {
+        seq = seq.wrapping_add(1);
+        s.push((t, encode_command(seq, session, &c)));
+    };
+    let target = |p: [i32; 6], v: u32| {
+        Cmd::MotorTargets(p.map(|position_counts| MotorTarget {
+            position_counts,
+            max_velocity_cps: v,
+        }))
+    };
+    cmd(5_000, Cmd::Enable, &mut s);
+    // a move of every motor, targets every 2 ms
+    for k in 0..150u64 {
+        let a = (k as i32) * 600;
+        cmd(6_000 + 2_000 * k, target([a, -a, 2 * a, a / 2, -a / 3, a], 400_000), &mut s);
+    }
+    // a homing sweep of the proximal lead across its hall sensor, heartbeats meanwhile
+    let t = 6_000 + 2_000 * 150;
+    cmd(t, target([0; 6], 2_000_000), &mut s);
+    for k in 1..50 {
+        cmd(t + 2_000 * k, Cmd::Heartbeat, &mut s);
+    }
+    let t = t + 100_000;
+    cmd(t, target([0, 0, -40_000, 0, 0, 0], 2_000_000), &mut s);
+    for k in 1..60 {
+        cmd(t + 2_000 * k, Cmd::Heartbeat, &mut s);
+    }
+    let t = t + 120_000;
+    cmd(
+        t,
+        Cmd::Home {
+            axis: 0,
+            target: MotorTarget {
+                position_counts: 40_000,
+                max_velocity_cps: 150_000,
+            },
+        },
+        &mut s,
+    );
+    for k in 1..400 {
+        cmd(t + 2_000 * k, Cmd::Heartbeat, &mut s);
+    }
+    let t = t + 800_000;
+    cmd(t, Cmd::MarkReferenced, &mut s);
+    // refusals, an e-stop and its reset, then silence: the watchdog
+    cmd(t + 1_000, Cmd::EStop, &mut s);
+    cmd(t + 2_000, Cmd::Enable, &mut s);
+    cmd(t + 3_000, Cmd::ResetEStop, &mut s);
+    cmd(t + 4_000, Cmd::Enable, &mut s);
+    s.push((t + 300_000, Vec::new()));
+    s
+}
+
+/// The simulator's twin of the firmware's unit: same serial, same seed,
+/// the ideal layout the firmware's plant has.
+fn twin(seed: u64) -> SimUnit {
+    SimUnit::calibrated(
+        SimConfig {
+            serial: SERIAL.into(),
+            ..SimConfig::default()
+        },
+        seed,
+    )
+}
+
+#[test]
+fn the_firmware_and_the_simulator_send_the_same_frames_for_the_same_script() {
+    let Some(image) = firmware() else { return };
+    let seed = 7;
+    let s = full_script(seed);
+    let dir = std::env::temp_dir().join(format!("fw-script-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let script_path = dir.join("script.txt");
+    let out_path = dir.join("uart.bin");
+    let text: String = s
+        .iter()
+        .map(|(t, b)| format!("{t} {}\n", b.iter().map(|x| format!("{x:02x}")).collect::<String>()))
+        .collect();
+    std::fs::write(&script_path, text).unwrap();
+    let started = Instant::now();
+    let out = qemu(
+        &image,
+        &[&format!("seed={seed}"), &format!("script={}", script_path.display())],
+        &format!("file:{}", out_path.display()),
+        true,
+    )
+    .stdin(Stdio::null())
+    .output()
+    .expect("qemu starts");
+    let report = String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "the firmware's run failed: {report}");
+    eprintln!(
+        "firmware (QEMU, -icount shift=0, {:.1} s): {}",
+        started.elapsed().as_secs_f64(),
+        report.trim()
+    );
+    let fw = std::fs::read(&out_path).unwrap();
+    // the simulator, the same script
+    let mut sim = twin(seed);
+    let mut host = Vec::new();
+    let mut now = 0;
+    for (t, bytes) in &s {
+        sim.advance(t - now);
+        now = *t;
+        host.extend(sim.take_output());
+        sim.receive(bytes);
+        host.extend(sim.take_output());
+    }
+    let frames = |b: &[u8]| -> Vec<protocol::Frame<Report>> {
+        StreamDecoder::new()
+            .reports(b)
+            .into_iter()
+            .map(|f| f.expect("a valid frame"))
+            .collect()
+    };
+    let (f_fw, f_host) = (frames(&fw), frames(&host));
+    let telemetry = f_host.iter().filter(|f| matches!(f.message, Report::Telemetry(_))).count();
+    assert!(telemetry > 800, "{telemetry} telemetry frames");
+    for (k, (a, b)) in f_fw.iter().zip(&f_host).enumerate() {
+        assert_eq!(a, b, "frame {k} differs (firmware, simulator)");
+    }
+    assert_eq!(f_fw.len(), f_host.len(), "as many frames");
+    assert_eq!(fw, host, "and the same bytes");
+    // the script did reach what it was written for
+    let has = |p: &dyn Fn(&Report) -> bool| f_host.iter().any(|f| p(&f.message));
+    assert!(
+        has(&|r| matches!(
+            r,
+            Report::HomeResult {
+                outcome: protocol::home::FOUND,
+                ..
+            }
+        )),
+        "a homing sweep that found its peak"
+    );
+    assert!(has(&|r| matches!(
+        r,
+        Report::Nack {
+            reason: protocol::nack::ESTOPPED,
+            ..
+        }
+    )));
+    assert!(
+        has(&|r| matches!(r, Report::Telemetry(t) if t.fault_bits & fault::WATCHDOG != 0)),
+        "the watchdog at the end"
+    );
+    assert!(has(
+        &|r| matches!(r, Report::Telemetry(t) if t.state == UnitState::Enabled && t.motors[0].state == 2)
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// What an operator looking at the firmware's tube answers: its plant has
+/// the ideal layout (magnets read 0 at the joints' zero, gears turning with
+/// their motors, awake at the zero), so the joints it is at are those its
+/// magnetic counts say.
+fn operator(homer: &Homer, dev: &Device<SerialTransport>) -> Option<Action> {
+    let HomingStatus::Asking(q) = homer.status() else { return None };
+    let t = dev.snapshot().telemetry?;
+    let k = std::f64::consts::TAU / 16384.0;
+    let out: [f64; 6] = std::array::from_fn(|m| f64::from(t.motors[m].magnetic_counts) * k);
+    let j = Robot::default().joints_from_gear_outputs(&out);
+    Some(answer_from_truth(*q, &j, [homer.thread_pitch(0), homer.thread_pitch(1)]))
+}
+
+#[test]
+fn the_console_homes_enables_and_drives_the_firmware_and_its_watchdog_stops_it() {
+    let Some(image) = firmware() else { return };
+    let (master, slave) = serialport::TTYPort::pair().expect("a pseudo-terminal pair");
+    let path = serialport::SerialPort::name(&slave).expect("slave has a path");
+    let child = qemu(&image, &["seed=11"], &path, false)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("qemu starts");
+    let _qemu = Qemu(child);
+    let started = Instant::now();
+    let mut dev = Device::new(
+        Link::new(SerialTransport::from_port(master, path).unwrap(), LinkTiming::default()),
+        Robot::default(),
+        SupervisorConfig::default(),
+    );
+    let clock = Instant::now();
+    let now = || clock.elapsed().as_micros() as u64;
+    let tick = |dev: &mut Device<SerialTransport>, target: Option<&Joints>| {
+        let s = dev.tick(now(), target);
+        std::thread::sleep(TICK);
+        s
+    };
+    // the handshake
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !(dev.snapshot().link == LinkState::Connected && dev.snapshot().measured.is_some()) {
+        assert!(Instant::now() < deadline, "no handshake: {:?}", dev.snapshot().link);
+        tick(&mut dev, None);
+    }
+    let unit = dev.snapshot().unit.unwrap();
+    assert_eq!((unit.serial.as_str(), unit.simulated), (SERIAL, true));
+    // homing, as at every power-on
+    let calibration = twin(11).true_calibration(&Robot::default());
+    let mut homer = Homer::new(
+        HomingConfig::default(),
+        Robot::default(),
+        calibration,
+        "cal.toml".into(),
+        unit.boot_id,
+    );
+    homer.act(Action::Start);
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let mut next_print = Instant::now();
+    loop {
+        homer.tick(now(), &mut dev);
+        if Instant::now() >= next_print && std::env::var_os("FW_DEBUG").is_some() {
+            next_print += Duration::from_secs(1);
+            let t = dev.snapshot().telemetry;
+            eprintln!(
+                "wall {:.2} unit {:?} state {:?} m2 {:?} {:?}",
+                now() as f64 * 1e-6,
+                t.as_ref().map(|t| t.unit_time_us as f64 * 1e-6),
+                t.as_ref().map(|t| (t.state, t.last_seq)),
+                t.as_ref()
+                    .map(|t| (t.motors[2].magnetic_counts, t.motors[2].motor_counts, t.hall[0])),
+                homer.status()
+            );
+        }
+        if let Some(a) = operator(&homer, &dev) {
+            homer.act(a);
+        }
+        match homer.status() {
+            HomingStatus::Done(_) => break,
+            HomingStatus::Failed(f) => panic!("homing failed: {f:?}"),
+            _ => {}
+        }
+        assert!(Instant::now() < deadline, "homing took too long: {:?}", homer.status());
+        std::thread::sleep(TICK);
+    }
+    for _ in 0..20 {
+        homer.tick(now(), &mut dev);
+        std::thread::sleep(TICK);
+    }
+    assert!(
+        dev.snapshot().telemetry.is_some_and(|t| t.flags & protocol::flags::REFERENCED != 0),
+        "referenced"
+    );
+    eprintln!(
+        "handshake and homing against the firmware: {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
+    // enable and drive to a pose
+    if !dev.snapshot().enabled {
+        assert!(dev.enable(), "{:?}", dev.snapshot().faults);
+    }
+    let target = Joints {
+        q_p_mm: 2.0,
+        d_p_mm: 1.0,
+        phi_p_rad: 0.3,
+        q_d_mm: 1.5,
+        d_d_mm: 0.8,
+        phi_d_rad: -0.4,
+    };
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let s = tick(&mut dev, Some(&target));
+        assert!(s.faults.is_empty(), "{:?}", s.faults);
+        if s.measured.is_some_and(|m| (m.to_vector() - target.to_vector()).amax() < 5e-3) {
+            break;
+        }
+        assert!(Instant::now() < deadline, "measured {:?}", s.measured);
+    }
+    // the console goes quiet: the unit's own watchdog stops the drives
+    std::thread::sleep(Duration::from_millis(400));
+    let mut seen = None;
+    for _ in 0..50 {
+        let s = dev.tick(now(), None);
+        if let Some(t) = s.telemetry
+            && t.fault_bits & fault::WATCHDOG != 0
+        {
+            seen = Some(t);
+            break;
+        }
+        std::thread::sleep(TICK);
+    }
+    let t = seen.expect("the firmware's watchdog fault in its telemetry");
+    assert_eq!(t.state, UnitState::Faulted);
+    assert_eq!(t.reason, protocol::reason::WATCHDOG_EXPIRED);
+    assert!(t.motors.iter().all(|m| m.state == 0), "drives off");
+    eprintln!("whole run against the firmware: {:.1} s", started.elapsed().as_secs_f64());
+    drop(slave);
+}
+
+#[test]
+#[ignore = "a measurement: how many commands a second the firmware in QEMU takes"]
+fn command_throughput() {
+    use std::io::{Read, Write};
+    let Some(image) = firmware() else { return };
+    let (mut master, slave) = serialport::TTYPort::pair().expect("a pseudo-terminal pair");
+    let path = serialport::SerialPort::name(&slave).expect("slave has a path");
+    let child = qemu(&image, &["seed=3"], &path, false)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("qemu starts");
+    let _qemu = Qemu(child);
+    serialport::SerialPort::set_timeout(&mut master, Duration::from_millis(1)).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    master.write_all(&encode_command(0, 0, &Cmd::Hello { nonce: 9 })).unwrap();
+    let mut d = StreamDecoder::new();
+    let mut session = 0;
+    let mut buf = [0u8; 4096];
+    let start = Instant::now();
+    while session == 0 && start.elapsed() < Duration::from_secs(5) {
+        if let Ok(n) = master.read(&mut buf) {
+            for f in d.reports(&buf[..n]).into_iter().flatten() {
+                if matches!(f.message, Report::HelloReply { .. }) {
+                    session = f.session;
+                }
+            }
+        }
+    }
+    assert_ne!(session, 0);
+    let gap: u64 = std::env::var("GAP_US").ok().and_then(|v| v.parse().ok()).unwrap_or(1000);
+    let start = Instant::now();
+    let mut seq = 0u16;
+    let mut last = (0u16, 0usize);
+    let (mut bad, mut first_t, mut last_t) = (0, None, 0u32);
+    while start.elapsed() < Duration::from_secs(3) {
+        seq += 1;
+        let _ = master.write_all(&encode_command(seq, session, &Cmd::Heartbeat));
+        while let Ok(n) = master.read(&mut buf) {
+            if n == 0 {
+                break;
+            }
+            for f in d.reports(&buf[..n]) {
+                match f {
+                    Ok(f) => {
+                        if let Report::Telemetry(t) = f.message {
+                            last = (t.last_seq, last.1 + 1);
+                            first_t.get_or_insert(t.unit_time_us);
+                            last_t = t.unit_time_us;
+                        }
+                    }
+                    Err(_) => bad += 1,
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_micros(gap));
+    }
+    let span = f64::from(last_t - first_t.unwrap_or(0)) * 1e-6;
+    eprintln!(
+        "sent {seq} heartbeats in 3 s; the unit's last_seq {}; {} telemetry frames over {span:.2} s of unit time, {bad} bad",
+        last.0, last.1
+    );
+}

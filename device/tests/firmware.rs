@@ -464,3 +464,62 @@ fn command_throughput() {
         last.0, last.1
     );
 }
+
+/// The vectors of `docs/protocol.md`, as the document writes them: name
+/// and wire bytes.
+fn documented_vectors() -> Vec<(String, Vec<u8>)> {
+    let doc = include_str!("../../docs/protocol.md");
+    let mut out = Vec::new();
+    let mut name = None;
+    for line in doc.lines() {
+        if let Some(n) = line.strip_prefix("vector ") {
+            name = Some(n.trim().to_owned());
+        } else if let Some(w) = line.strip_prefix("wire:  ") {
+            let bytes = w.split_whitespace().map(|h| u8::from_str_radix(h, 16).expect("hex")).collect();
+            out.push((name.take().expect("a vector's name"), bytes));
+        }
+    }
+    out
+}
+
+#[test]
+fn the_documented_vectors_decode_and_encode_alike_on_the_cortex_m4() {
+    let Some(image) = firmware() else { return };
+    let vectors = documented_vectors();
+    assert!(vectors.len() >= 8, "{} vectors in docs/protocol.md", vectors.len());
+    let dir = std::env::temp_dir().join(format!("fw-vectors-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("vectors.txt");
+    let text: String = vectors
+        .iter()
+        .map(|(n, b)| format!("{n} {}\n", b.iter().map(|x| format!("{x:02x}")).collect::<String>()))
+        .collect();
+    std::fs::write(&file, text).unwrap();
+    let out = qemu(&image, &[&format!("vectors={}", file.display())], "null", false)
+        .stdin(Stdio::null())
+        .output()
+        .expect("qemu starts");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let target = String::from_utf8_lossy(&out.stdout).to_string();
+    let lines: Vec<&str> = target.lines().collect();
+    assert_eq!(lines.len(), vectors.len(), "one line a vector:\n{target}");
+    for ((name, wire), line) in vectors.iter().zip(&lines) {
+        let frame = &wire[..wire.len() - 1];
+        let host = if let Ok(f) = protocol::decode_command(frame) {
+            format!(
+                "{name} {f:?} same={}",
+                protocol::encode_command(f.seq, f.session, &f.message) == *wire
+            )
+        } else if let Ok(f) = protocol::decode_report(frame) {
+            format!(
+                "{name} {f:?} same={}",
+                protocol::encode_report(f.seq, f.session, &f.message) == *wire
+            )
+        } else {
+            panic!("the host refuses documented vector {name}")
+        };
+        assert!(host.ends_with("same=true"), "{host}");
+        assert_eq!(*line, host, "vector {name}: the Cortex-M4 and the host disagree");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

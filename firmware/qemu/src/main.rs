@@ -141,6 +141,9 @@ fn main() -> ! {
         q: heapless::Deque::new(),
         dropped: 0,
     };
+    if let Some(path) = host::arg(args, "vectors=") {
+        check_vectors(path);
+    }
     if let Some(path) = host::arg(args, "script=") {
         run_script(&mut sim, path, &clock, &mut uart, &mut tx);
     }
@@ -186,6 +189,43 @@ fn stack_used() -> usize {
         }
         top - p
     }
+}
+
+/// Decodes each vector of a file (`name hex-wire-bytes` a line, the
+/// protocol's documented vectors), prints what it decodes to and whether
+/// encoding that gives the same bytes again; exits QEMU. The host test
+/// compares the lines with what the host's decoder makes of the same bytes.
+fn check_vectors(path: &str) -> ! {
+    static mut TEXT: [u8; 16384] = [0; 16384];
+    #[allow(unsafe_code)]
+    // SAFETY: the one reference to TEXT, taken once.
+    let buf: &'static mut [u8; 16384] = unsafe { &mut *core::ptr::addr_of_mut!(TEXT) };
+    let Some(text) = host::read_file(path, buf) else {
+        host::fail("cannot read the vectors file");
+    };
+    let mut bytes = [0u8; dissector_protocol::MAX_WIRE];
+    for l in text.split(|&b| b == b'\n') {
+        let mut parts = l.split(|&b| b == b' ').filter(|p| !p.is_empty());
+        let (Some(name), Some(hex)) = (parts.next(), parts.next()) else {
+            continue;
+        };
+        let name = core::str::from_utf8(name).unwrap_or("?");
+        let n = host::unhex(hex, &mut bytes).unwrap_or_else(|| host::fail("a vector's bytes are not hex"));
+        let wire = bytes.get(..n).unwrap_or_default();
+        // the frame without its 0x00
+        let frame = wire.strip_suffix(&[0]).unwrap_or(wire);
+        if let Ok(f) = dissector_protocol::decode_command(frame) {
+            let again = dissector_protocol::wire_command(f.seq, f.session, &f.message);
+            hprintln!("{} {:?} same={}", name, f, again.as_slice() == wire);
+        } else if let Ok(f) = dissector_protocol::decode_report(frame) {
+            let again = dissector_protocol::wire_report(f.seq, f.session, &f.message);
+            hprintln!("{} {:?} same={}", name, f, again.as_slice() == wire);
+        } else {
+            hprintln!("{} refused", name);
+        }
+    }
+    debug::exit(debug::EXIT_SUCCESS);
+    host::fail("QEMU did not exit")
 }
 
 /// Runs a script on the simulated clock; exits QEMU.

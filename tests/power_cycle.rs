@@ -234,9 +234,14 @@ fn restart_the_sim_process(worker: usize, seeds: std::ops::Range<u64>) -> (f64, 
             if done(&s) {
                 return true;
             }
+            // a host stall of over 100 ms (four consoles and four sim
+            // processes on two processors) stops homing from one side or
+            // the other: the console's link watchdog, or the unit's own
+            // (no command for 100 ms); the operator starts it again, as a
+            // person would
             if let HomingState::Homing(v) = &s.homing
                 && let HomingStatus::Failed(why) = &v.status
-                && why.to_lowercase().contains("link")
+                && (why.to_lowercase().contains("link") || why.contains("watchdog expired"))
                 && s.device.link == LinkState::Connected
             {
                 retries += 1;

@@ -28,9 +28,14 @@ use std::time::{Duration, Instant};
 const SERIAL: &str = "QEMU-0001";
 
 /// The console's tick against the firmware: 4 ms. QEMU's model of the
-/// board's UART takes one byte per turn of the emulator's main loop, about
-/// 22 KB/s here (`command_throughput`), a 200 kbaud line; the console's
-/// targets every 1 ms (65 bytes a frame) would not fit, every 4 ms they do.
+/// board's UART takes one byte per turn of the emulator's main loop: about
+/// 9 KB/s of the console's 50-byte target frames here (`command_throughput`,
+/// an ignored test that measures it), a 90 kbaud line, where a real unit's
+/// line carries 100 KB/s. At 4 ms the console sends 16 KB/s, so some of its
+/// targets are lost on the way; the protocol takes that (each target is
+/// absolute, the latest wins; Enable is sent again until it shows). Slower
+/// ticks would fit the line but not the console's homing, which reads the
+/// telemetry once a tick: at 8 ms its hall search steps over the bump.
 const TICK: Duration = Duration::from_millis(4);
 
 fn firmware_dir() -> PathBuf {
@@ -169,6 +174,8 @@ fn twin(seed: u64) -> SimUnit {
     SimUnit::calibrated(
         SimConfig {
             serial: SERIAL.into(),
+            // the firmware's control step (firmware/qemu: CONTROL_PERIOD_US)
+            physics_period_us: 1000,
             ..SimConfig::default()
         },
         seed,
@@ -380,9 +387,14 @@ fn the_console_homes_enables_and_drives_the_firmware_and_its_watchdog_stops_it()
         assert!(Instant::now() < deadline, "measured {:?}", s.measured);
     }
     // the console goes quiet: the unit's own watchdog stops the drives
-    std::thread::sleep(Duration::from_millis(400));
+    // (1.5 s: the commands already in the line reach the unit for up to half
+    // a second at QEMU's rate, then 100 ms of silence)
+    std::thread::sleep(Duration::from_millis(1500));
+    // (what the unit sent while the console was not reading waits in the
+    // line's buffers first: read until the fault shows, 3 s at most)
     let mut seen = None;
-    for _ in 0..50 {
+    let until = Instant::now() + Duration::from_secs(3);
+    while Instant::now() < until {
         let s = dev.tick(now(), None);
         if let Some(t) = s.telemetry
             && t.fault_bits & fault::WATCHDOG != 0
@@ -403,14 +415,16 @@ fn the_console_homes_enables_and_drives_the_firmware_and_its_watchdog_stops_it()
 #[test]
 #[ignore = "a measurement: how many commands a second the firmware in QEMU takes"]
 fn command_throughput() {
+    use serialport::SerialPort;
     use std::io::{Read, Write};
     let Some(image) = firmware() else { return };
     let (mut master, slave) = serialport::TTYPort::pair().expect("a pseudo-terminal pair");
     let path = serialport::SerialPort::name(&slave).expect("slave has a path");
+    let log = std::fs::File::create(std::env::temp_dir().join("fw-throughput.log")).unwrap();
     let child = qemu(&image, &["seed=3"], &path, false)
         .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
+        .stdout(log.try_clone().unwrap())
+        .stderr(log)
         .spawn()
         .expect("qemu starts");
     let _qemu = Qemu(child);
@@ -431,37 +445,47 @@ fn command_throughput() {
         }
     }
     assert_ne!(session, 0);
-    let gap: u64 = std::env::var("GAP_US").ok().and_then(|v| v.parse().ok()).unwrap_or(1000);
+    // targets of six motors (the console's largest frequent frame), as fast
+    // as the line takes them, for 3 s; the unit's last_seq says how many
+    // it took
+    serialport::SerialPort::set_timeout(&mut master, Duration::ZERO).unwrap();
+    let targets = Cmd::MotorTargets(std::array::from_fn(|m| MotorTarget {
+        position_counts: -1_000_000 + 7 * m as i32,
+        max_velocity_cps: 2_000_000,
+    }));
+    let frame_len = encode_command(1, session, &targets).len();
     let start = Instant::now();
     let mut seq = 0u16;
-    let mut last = (0u16, 0usize);
-    let (mut bad, mut first_t, mut last_t) = (0, None, 0u32);
+    let mut taken = 0u16;
+    let (mut frames_in, mut last_time, mut bad) = (0, 0, 0);
     while start.elapsed() < Duration::from_secs(3) {
-        seq += 1;
-        let _ = master.write_all(&encode_command(seq, session, &Cmd::Heartbeat));
-        while let Ok(n) = master.read(&mut buf) {
-            if n == 0 {
-                break;
-            }
+        let next = encode_command(seq.wrapping_add(1), session, &targets);
+        // a frame only when the line has room for all of it: none is cut
+        if master.bytes_to_write().unwrap_or(u32::MAX) < 512 && master.write_all(&next).is_ok() {
+            seq = seq.wrapping_add(1);
+        }
+        if let Ok(n) = master.read(&mut buf) {
             for f in d.reports(&buf[..n]) {
                 match f {
                     Ok(f) => {
+                        frames_in += 1;
                         if let Report::Telemetry(t) = f.message {
-                            last = (t.last_seq, last.1 + 1);
-                            first_t.get_or_insert(t.unit_time_us);
-                            last_t = t.unit_time_us;
+                            taken = t.last_seq;
+                            last_time = t.unit_time_us;
                         }
                     }
                     Err(_) => bad += 1,
                 }
             }
         }
-        std::thread::sleep(Duration::from_micros(gap));
+        std::thread::sleep(Duration::from_micros(50));
     }
-    let span = f64::from(last_t - first_t.unwrap_or(0)) * 1e-6;
+    eprintln!("{frames_in} frames in ({bad} bad), the last telemetry at {last_time} µs");
+    let rate = f64::from(taken) * frame_len as f64 / 3.0;
     eprintln!(
-        "sent {seq} heartbeats in 3 s; the unit's last_seq {}; {} telemetry frames over {span:.2} s of unit time, {bad} bad",
-        last.0, last.1
+        "sent {seq} frames of {frame_len} bytes in 3 s; the unit took {taken}: {:.1} KB/s, {:.0} frames/s",
+        rate / 1000.0,
+        f64::from(taken) / 3.0
     );
 }
 

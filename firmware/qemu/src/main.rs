@@ -9,7 +9,7 @@
 //!
 //! Two modes, chosen on QEMU's semihosting command line
 //! (`-semihosting-config enable=on,target=native,arg=unit,arg=…`):
-//! - real time (the default): control steps every 250 µs of the SysTick
+//! - real time (the default): control steps every 1 ms of the SysTick
 //!   clock, frames in and out on UART0 as they come. `seed=N` seeds the
 //!   plant's noise and the unit's session numbers.
 //! - `script=PATH`: the commands of a script file (one per line:
@@ -36,6 +36,11 @@ use panic_semihosting as _;
 const SERIAL: &str = "QEMU-0001";
 /// Firmware version in the HelloReply.
 const VERSION: [u8; 3] = [0, 3, 0];
+/// The control step: 1 ms, as on the board. The plant's soft-float `f64`
+/// costs about 110 µs a step under QEMU here (`script=` without `-icount`),
+/// so the console simulator's 250 µs would leave QEMU no time to spare on a
+/// loaded two-core machine; the unit's logic is the same at either.
+pub const CONTROL_PERIOD_US: u32 = 1000;
 
 /// Bytes waiting for UART0: whole frames only (a frame that does not fit is
 /// dropped whole, so the console never sees half of one).
@@ -121,6 +126,7 @@ fn simulation(seed: u64) -> Simulation {
         serial: dissector_protocol::serial(SERIAL).unwrap_or_default(),
         firmware: VERSION,
         simulated: true,
+        control_period_us: CONTROL_PERIOD_US,
         ..UnitConfig::default()
     };
     let mut plant = Plant::new(PlantConfig::default(), ideal_layout(), seed);
@@ -147,7 +153,7 @@ fn main() -> ! {
     if let Some(path) = host::arg(args, "script=") {
         run_script(&mut sim, path, &clock, &mut uart, &mut tx);
     }
-    // real time: a control step every 250 µs of the clock, catching up if late
+    // real time: a control step every period of the clock, catching up if late
     let mut rx = [0u8; 64];
     loop {
         let now = clock.now_us();

@@ -51,6 +51,33 @@ fn milliseconds_per_console_frame() {
         });
     h.run_steps(40);
     let view = frame_view(&rs);
+    // the views' resolutions side by side: rung 2 is what the screen drew on
+    // a software rasteriser before the frame budget (3D view at half
+    // resolution, endoscope at its size), rung 6 the coarsest it goes to
+    for rung in [0, 2, 4, 6] {
+        h.state_mut().set_resolution_rung(rung);
+        h.run_steps(3);
+        let mut ms = Vec::new();
+        for _ in 0..20 {
+            h.step();
+            // pinned: the harness's frames come faster than any budget
+            h.state_mut().set_resolution_rung(rung);
+            let t = Instant::now();
+            draw(&rs, &h.ctx, h.output(), &view);
+            ms.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        ms.sort_by(f64::total_cmp);
+        let r = dissector_console::ui::budget::LADDER[rung];
+        println!(
+            "rung {rung} (3D view {:.0} %, endoscope {:.0} %): GPU median {:.1} ms, p90 {:.1} ms: {:.0} frames a second at most",
+            r.view3d * 100.0,
+            r.endoscope * 100.0,
+            ms[ms.len() / 2],
+            ms[ms.len() * 9 / 10],
+            1000.0 / ms[ms.len() / 2]
+        );
+    }
+    h.state_mut().set_resolution_rung(2);
     let (mut ui_ms, mut ms) = (Vec::new(), Vec::new());
     for _ in 0..40 {
         let t = Instant::now();

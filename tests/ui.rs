@@ -517,3 +517,30 @@ fn a_failed_calibration_step_says_why_and_offers_retry_and_cancel() {
     assert!(!dir.join("SIM-0004.toml").exists(), "nothing saved");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The 3D view draws a new image only when what it shows changed: a still
+/// tube (the encoders' noise included) is not drawn again; a display option
+/// switched draws one image, then none again.
+#[test]
+fn the_3d_view_is_drawn_again_only_when_what_it_shows_changed() {
+    let robot = Robot::default();
+    let cfg = ControlConfig {
+        tour_after_idle_us: None,
+        ..ControlConfig::default()
+    };
+    let control = homed_demo(&robot, cfg);
+    let rs = egui_kittest::wgpu::create_render_state(egui_kittest::wgpu::default_wgpu_setup(), Default::default());
+    let mut h = Harness::builder()
+        .with_size(egui::vec2(1280.0, 800.0))
+        .renderer(egui_kittest::wgpu::WgpuTestRenderer::from_render_state(rs))
+        .build_eframe(move |cc| ConsoleApp::new(Box::new(control), robot, cc.wgpu_render_state.as_ref()));
+    // drives on, the tube settled where homing left it
+    h.run_steps(150);
+    let before = h.state().view3d_images();
+    assert!(before > 0, "the view drew its first image");
+    h.run_steps(60);
+    assert_eq!(h.state().view3d_images(), before, "a still tube: no new image in 60 frames (0.6 s)");
+    h.get_by_label("Measured shape (ghost)").click();
+    h.run_steps(30);
+    assert_eq!(h.state().view3d_images(), before + 1, "the ghost hidden: one new image");
+}

@@ -8,6 +8,7 @@
 use crate::config::video::VideoConfig;
 use crate::control::contract::{ControlPort, InputSample, InputSource, Intent, Mode, SegmentSel, Severity, Snapshot};
 use crate::signals::StopRequest;
+use crate::ui::budget::FrameBudget;
 use crate::ui::calibration_window::CalibrationWindow;
 use crate::ui::homing_window;
 use crate::ui::plots::plots;
@@ -21,6 +22,10 @@ use dissector_core::Robot;
 use egui::{Color32, RichText};
 use std::sync::Arc;
 use std::time::Instant;
+
+/// The frame interval the screen holds by choosing its views' resolutions:
+/// 28 ms, 36 frames a second, a margin over the 30 a surgeon's screen needs.
+pub const FRAME_BUDGET_MS: f64 = 28.0;
 
 /// The console window.
 pub struct ConsoleApp {
@@ -42,6 +47,8 @@ pub struct ConsoleApp {
     stop: Option<StopRequest>,
     /// Demo mode: the simulated unit (and operator).
     demo: bool,
+    /// The views' resolutions, chosen to hold the frame interval.
+    budget: FrameBudget,
 }
 
 impl ConsoleApp {
@@ -64,8 +71,14 @@ impl ConsoleApp {
         demo: bool,
         clock: Clock,
     ) -> Self {
-        let view3d = View3d::new(robot.clone(), wgpu, &video.phantom, video.simulated.fov_deg.to_radians(), demo);
-        let panel = VideoPanel::new(video, demo, clock, wgpu);
+        let mut view3d = View3d::new(robot.clone(), wgpu, &video.phantom, video.simulated.fov_deg.to_radians(), demo);
+        let mut panel = VideoPanel::new(video, demo, clock, wgpu);
+        // a software rasteriser starts with the 3D view at half resolution
+        // (a quarter of the pixels), a GPU at full; the budget moves on from there
+        let cpu = wgpu.is_some_and(|rs| rs.adapter.get_info().device_type == wgpu::DeviceType::Cpu);
+        let budget = FrameBudget::new(FRAME_BUDGET_MS, if cpu { 2 } else { 0 });
+        view3d.set_resolution(budget.resolution().view3d);
+        panel.set_sim_resolution(budget.resolution().endoscope);
         Self {
             control,
             robot,
@@ -80,6 +93,7 @@ impl ConsoleApp {
             calibration: CalibrationWindow::new("calibration".into()),
             stop: None,
             demo,
+            budget,
         }
     }
 
@@ -169,14 +183,20 @@ impl eframe::App for ConsoleApp {
         let began = Instant::now();
         self.ui_inner(ui);
         let ms = began.elapsed().as_secs_f64() * 1e3;
+        let resolutions = if self.frame_stats.is_some() {
+            self.resolutions()
+        } else {
+            String::new()
+        };
         if let Some((since, n)) = &mut self.frame_stats {
             *n += 1;
             let secs = since.elapsed().as_secs_f64();
             if secs >= 10.0 {
                 let st = self.last.as_ref().map(|s| s.stats).unwrap_or_default();
                 eprintln!(
-                    "dissector-console: screen {:.1} fps over {secs:.1} s; control loop {:.0} Hz, overruns {}, late wake-ups {}, jitter p99 {:.0} us",
+                    "dissector-console: screen {:.1} fps over {secs:.1} s ({}); control loop {:.0} Hz, overruns {}, late wake-ups {}, jitter p99 {:.0} us",
                     f64::from(*n) / secs,
+                    resolutions,
                     st.rate_hz,
                     st.overruns,
                     st.late_ticks,
@@ -200,6 +220,13 @@ impl eframe::App for ConsoleApp {
 impl ConsoleApp {
     fn ui_inner(&mut self, ui: &mut egui::Ui) {
         self.frames.push_back(Instant::now());
+        if let [.., a, b] = self.frames.make_contiguous()
+            && self.budget.frame(b.duration_since(*a).as_secs_f64() * 1e3)
+        {
+            let r = self.budget.resolution();
+            self.view3d.set_resolution(r.view3d);
+            self.video.set_sim_resolution(r.endoscope);
+        }
 
         while self.frames.len() > 120 {
             self.frames.pop_front();
@@ -255,6 +282,39 @@ impl ConsoleApp {
 }
 
 impl ConsoleApp {
+    /// Pins the views' resolutions to `rung` of the budget's ladder (the
+    /// frame-cost benchmark compares rungs); the budget goes on from there.
+    pub fn set_resolution_rung(&mut self, rung: usize) {
+        self.budget = FrameBudget::new(FRAME_BUDGET_MS, rung);
+        let r = self.budget.resolution();
+        self.view3d.set_resolution(r.view3d);
+        self.video.set_sim_resolution(r.endoscope);
+    }
+
+    /// Images the 3D view has drawn (it draws one only when what it shows
+    /// changed).
+    #[must_use]
+    pub fn view3d_images(&self) -> u64 {
+        self.view3d.renders
+    }
+
+    /// The views' resolutions and the frame interval, in words (the frame
+    /// statistics).
+    #[must_use]
+    pub fn resolutions(&self) -> String {
+        let r = self.budget.resolution();
+        let e = self.video.sim_settings();
+        let view = self.view3d.image_size().map_or(String::new(), |(w, h)| format!(" {w}×{h} px"));
+        format!(
+            "frame interval {:.0} ms for a budget of {FRAME_BUDGET_MS:.0}; 3D view at {:.0} %{view}, {} images; simulated endoscope {}×{} px",
+            self.budget.smoothed_ms().unwrap_or(0.0),
+            r.view3d * 100.0,
+            self.view3d.renders,
+            e.width_px,
+            e.height_px
+        )
+    }
+
     /// SIGINT or SIGTERM closes the window as its close button would.
     pub fn set_stop(&mut self, stop: StopRequest) {
         self.stop = Some(stop);

@@ -7,6 +7,7 @@
 //! `config` and `video`, never the loop's internals or the command lines.
 
 pub mod app;
+pub mod budget;
 pub mod calibration_window;
 pub mod endoscope;
 pub mod gpu;

@@ -86,7 +86,7 @@ impl OrbitCamera {
 }
 
 /// What one frame draws.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct Scene {
     /// Opaque triangles.
     pub opaque: Vec<Vertex>,

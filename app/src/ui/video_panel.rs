@@ -33,6 +33,8 @@ struct SimView {
     current: usize,
     last_pose: Option<Isometry3<f64>>,
     last_render: Option<Instant>,
+    /// The size of the image drawn last.
+    last_size: Option<[u32; 2]>,
 }
 
 /// A new simulated image: the phantom, the camera pose, the optics, and
@@ -61,6 +63,9 @@ impl egui_wgpu::CallbackTrait for SimCallback {
     ) -> Vec<wgpu::CommandBuffer> {
         if let Some(r) = res.get_mut::<EndoscopeRenderer>() {
             if let Some((phantom, pose, settings, which)) = &self.draw {
+                // the frame budget may have chosen another size: new
+                // images, drawn now (a size changes only with a draw)
+                r.ensure_target(_device, settings);
                 r.encode(queue, encoder, phantom, pose, settings, Output::Image, *which);
             }
             r.place(queue, &self.placement);
@@ -97,6 +102,9 @@ pub struct VideoPanel {
     /// A replay's image at its position: (its index, JPEG), and the index shown.
     recorded: Option<(u64, std::sync::Arc<Vec<u8>>)>,
     recorded_shown: Option<(u64, [u32; 2])>,
+    /// The simulated endoscope's resolution, a share of its configured size
+    /// (the frame budget's choice, `ui::budget`).
+    sim_scale: f32,
 }
 
 const HUD_BG: Color32 = Color32::from_rgba_premultiplied(0, 0, 0, 170);
@@ -139,6 +147,7 @@ impl VideoPanel {
                     current: 1,
                     last_pose: None,
                     last_render: None,
+                    last_size: None,
                 }
             }),
             sim_frames: VecDeque::new(),
@@ -148,9 +157,27 @@ impl VideoPanel {
             tap: None,
             recorded: None,
             recorded_shown: None,
+            sim_scale: 1.0,
         };
         p.select(source);
         p
+    }
+
+    /// The simulated endoscope at `scale` of its configured size (linear).
+    pub fn set_sim_resolution(&mut self, scale: f32) {
+        self.sim_scale = scale.clamp(0.25, 1.0);
+    }
+
+    /// The simulated endoscope's settings at the present resolution.
+    #[must_use]
+    pub fn sim_settings(&self) -> crate::config::video::EndoscopeSettings {
+        let mut s = self.cfg.simulated;
+        if self.sim_scale < 1.0 {
+            let scaled = |px: u32| ((px as f32 * self.sim_scale).round() as u32).max(16);
+            s.width_px = scaled(s.width_px);
+            s.height_px = scaled(s.height_px);
+        }
+        s
     }
 
     /// Shows frames from `source` (a test's synthetic source, for one),
@@ -329,6 +356,7 @@ impl VideoPanel {
         }
         match self.source {
             Source::Simulated => {
+                let settings = self.sim_settings();
                 let sim = self.sim.as_mut()?;
                 let pose = measured.map(|j| robot.forward(j).base_from_tip)?;
                 let due = sim.last_render.is_none_or(|t| t.elapsed() >= SIM_PERIOD);
@@ -336,11 +364,13 @@ impl VideoPanel {
                     (p.translation.vector - pose.translation.vector).norm() > 1e-4 || p.rotation.angle_to(&pose.rotation) > 1e-5
                 });
                 let mut draw = None;
-                if due && moved {
+                let resized = sim.last_size != Some([settings.width_px, settings.height_px]);
+                if due && (moved || resized) {
                     // drawn in egui's frame (the callback's prepare), into
                     // the image the last frame did not show
                     sim.current = (sim.current + 1) % 2;
-                    draw = Some((self.phantom.clone(), pose, self.cfg.simulated, sim.current));
+                    sim.last_size = Some([settings.width_px, settings.height_px]);
+                    draw = Some((self.phantom.clone(), pose, settings, sim.current));
                     sim.last_pose = Some(pose);
                     sim.last_render = Some(Instant::now());
                     self.sim_frames.push_back(Instant::now());
@@ -348,7 +378,7 @@ impl VideoPanel {
                 while self.sim_frames.front().is_some_and(|t| t.elapsed() > Duration::from_secs(1)) {
                     self.sim_frames.pop_front();
                 }
-                let s = &self.cfg.simulated;
+                let s = &settings;
                 let age_ms = sim.last_render.map_or(0.0, |t| t.elapsed().as_secs_f64() * 1e3);
                 let info = format!(
                     "Simulated endoscope (phantom, not the patient) · {}×{} · {} fps · image age {age_ms:.0} ms",

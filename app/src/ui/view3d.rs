@@ -27,8 +27,17 @@ pub struct View3d {
     phantom_mesh: Vec<scene::Vertex>,
     /// The simulated endoscope's field of view (its frustum).
     fov_rad: f64,
-    /// Resolution of the view's image relative to the screen.
+    /// Resolution of the view's image relative to the screen (the frame
+    /// budget's choice, `ui::budget`).
     view_scale: f32,
+    /// What the last image shows: the scene, the camera, its size. The same
+    /// again is not drawn again; the last image is shown.
+    drawn: Option<(Scene, OrbitCamera, (u32, u32))>,
+    /// Images drawn, frames shown (for the frame statistics).
+    pub renders: u64,
+    /// The measured joints the ghost shows: moved only when the measurement
+    /// moved more than the view can show.
+    ghost: Option<dissector_core::Joints>,
 }
 
 impl View3d {
@@ -44,13 +53,7 @@ impl View3d {
     ) -> Self {
         let mut phantom_scene = Scene::default();
         phantom_scene.phantom(phantom);
-        // A software rasteriser draws the 3D view at half resolution (a
-        // quarter of the pixels), scaled up: it is the secondary view.
-        let view_scale = if wgpu.is_some_and(|rs| rs.adapter.get_info().device_type == wgpu::DeviceType::Cpu) {
-            0.5
-        } else {
-            1.0
-        };
+        let view_scale = 1.0;
         let has_3d = if let Some(rs) = wgpu {
             let samples = sample_count(&rs.adapter);
             let r = SceneRenderer::new(&rs.device, samples, Some(rs.target_format));
@@ -70,7 +73,21 @@ impl View3d {
             phantom_mesh: phantom_scene.backdrop,
             fov_rad,
             view_scale,
+            drawn: None,
+            renders: 0,
+            ghost: None,
         }
+    }
+
+    /// The view's image at `scale` of the screen's pixels (linear).
+    pub fn set_resolution(&mut self, scale: f32) {
+        self.view_scale = scale.clamp(0.1, 1.0);
+    }
+
+    /// The view's image size at its present resolution, pixels.
+    #[must_use]
+    pub fn image_size(&self) -> Option<(u32, u32)> {
+        self.drawn.as_ref().map(|d| d.2)
     }
 
     /// The workspace boundary on or off; the first time on, it is computed
@@ -122,7 +139,7 @@ impl View3d {
             scene.frustum(&f.base_from_tip, self.fov_rad, 10.0);
         }
         if self.show_ghost
-            && let Some(m) = s.device.measured
+            && let Some(m) = self.ghost
         {
             scene.tube(
                 &self.robot.backbone(&m, 0.8),
@@ -189,8 +206,25 @@ impl View3d {
             (rect.width() * ppp).round().max(1.0) as u32,
             (rect.height() * ppp).round().max(1.0) as u32,
         );
+        // drawn only when something it shows changed (the pose, the camera,
+        // the size, a display option: they all end in the scene or here)
+        self.ghost = match (self.ghost, s.device.measured) {
+            (Some(g), Some(m)) if !moved(&g, &m) => Some(g),
+            (_, m) => m,
+        };
+        let scene = self.scene(s);
+        let same = self
+            .drawn
+            .as_ref()
+            .is_some_and(|(sc, cam, sz)| *sz == size && *cam == self.camera && *sc == scene);
         let cb = SceneCallback {
-            scene: self.scene(s),
+            scene: if same {
+                None
+            } else {
+                self.renders += 1;
+                self.drawn = Some((scene.clone(), self.camera, size));
+                Some(scene)
+            },
             camera: self.camera,
             size,
         };
@@ -205,8 +239,17 @@ impl View3d {
     }
 }
 
+/// Whether measured joints `new` differ from those shown by more than the
+/// view can show (0.02 mm, 0.002 rad: a tenth of a millimetre at the tip):
+/// within that, the encoders' noise does not redraw a still tube.
+fn moved(shown: &dissector_core::Joints, new: &dissector_core::Joints) -> bool {
+    let d = (shown.to_vector() - new.to_vector()).abs();
+    d[0] > 0.02 || d[1] > 0.02 || d[3] > 0.02 || d[4] > 0.02 || d[2] > 0.002 || d[5] > 0.002
+}
+
 struct SceneCallback {
-    scene: Scene,
+    /// `None`: nothing changed, the last image is shown again.
+    scene: Option<Scene>,
     camera: OrbitCamera,
     size: (u32, u32),
 }
@@ -220,8 +263,10 @@ impl egui_wgpu::CallbackTrait for SceneCallback {
         encoder: &mut wgpu::CommandEncoder,
         res: &mut egui_wgpu::CallbackResources,
     ) -> Vec<wgpu::CommandBuffer> {
-        if let Some(r) = res.get_mut::<SceneRenderer>() {
-            r.render(device, queue, encoder, &self.scene, &self.camera, self.size);
+        if let Some(r) = res.get_mut::<SceneRenderer>()
+            && let Some(scene) = &self.scene
+        {
+            r.render(device, queue, encoder, scene, &self.camera, self.size);
         }
         Vec::new()
     }

@@ -1,0 +1,180 @@
+//! The frame budget: the screen keeps its frame interval near a target by
+//! choosing the render resolution of its two costly views (the 3D view and
+//! the simulated endoscope) on the fly, as games' dynamic resolution does.
+//!
+//! Fed each frame's interval (the time from one frame to the next: on a
+//! software rasteriser that is where the views' cost shows), it steps down a
+//! fixed ladder of resolutions when the smoothed interval is over the
+//! target, and up again when it has stayed well under it; a step waits for
+//! the last one to show (hysteresis), so it does not hunt. Pure logic: the
+//! tests feed it a cost model.
+
+/// One rung: the 3D view's pixels per screen pixel (linear), and the
+/// simulated endoscope's (linear, of its configured size).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Resolution {
+    pub view3d: f32,
+    pub endoscope: f32,
+}
+
+/// From full resolution down to the coarsest the screen accepts: the 3D
+/// view at a quarter of the screen's pixels per side at worst, the
+/// endoscope at half its size.
+pub const LADDER: [Resolution; 7] = [
+    Resolution {
+        view3d: 1.0,
+        endoscope: 1.0,
+    },
+    Resolution {
+        view3d: 0.75,
+        endoscope: 1.0,
+    },
+    Resolution {
+        view3d: 0.5,
+        endoscope: 1.0,
+    },
+    Resolution {
+        view3d: 0.5,
+        endoscope: 0.75,
+    },
+    Resolution {
+        view3d: 0.35,
+        endoscope: 0.75,
+    },
+    Resolution {
+        view3d: 0.35,
+        endoscope: 0.5,
+    },
+    Resolution {
+        view3d: 0.25,
+        endoscope: 0.5,
+    },
+];
+
+#[derive(Debug, Clone)]
+pub struct FrameBudget {
+    /// The interval to hold, ms (33 ms is 30 frames a second).
+    pub target_ms: f64,
+    /// Under this share of the target for long enough, a finer rung.
+    pub up_share: f64,
+    rung: usize,
+    smoothed_ms: Option<f64>,
+    /// Frames since the last step.
+    since_step: u32,
+}
+
+/// Frames a step down waits for (the last one to show in the average).
+const DOWN_AFTER: u32 = 8;
+/// Frames a step up waits for: longer, so that the finer rung is tried
+/// only when the coarser has held for a while.
+const UP_AFTER: u32 = 90;
+
+impl FrameBudget {
+    /// A budget of `target_ms` a frame, starting on `rung` of [`LADDER`].
+    #[must_use]
+    pub fn new(target_ms: f64, rung: usize) -> Self {
+        Self {
+            target_ms,
+            up_share: 0.6,
+            rung: rung.min(LADDER.len() - 1),
+            smoothed_ms: None,
+            since_step: 0,
+        }
+    }
+
+    #[must_use]
+    pub fn resolution(&self) -> Resolution {
+        LADDER[self.rung]
+    }
+
+    #[must_use]
+    pub fn rung(&self) -> usize {
+        self.rung
+    }
+
+    /// The smoothed frame interval, ms.
+    #[must_use]
+    pub fn smoothed_ms(&self) -> Option<f64> {
+        self.smoothed_ms
+    }
+
+    /// One frame's interval, ms; true when the resolution changed.
+    pub fn frame(&mut self, interval_ms: f64) -> bool {
+        if !interval_ms.is_finite() || interval_ms <= 0.0 {
+            return false;
+        }
+        // a frame after a pause (the window hidden, a stall) says nothing
+        // about the views' cost: it does not count
+        let ms = interval_ms.min(4.0 * self.target_ms);
+        let s = self.smoothed_ms.map_or(ms, |s| 0.8 * s + 0.2 * ms);
+        self.smoothed_ms = Some(s);
+        self.since_step = self.since_step.saturating_add(1);
+        if s > self.target_ms && self.since_step >= DOWN_AFTER && self.rung + 1 < LADDER.len() {
+            self.rung += 1;
+            self.since_step = 0;
+            return true;
+        }
+        if s < self.up_share * self.target_ms && self.since_step >= UP_AFTER && self.rung > 0 {
+            self.rung -= 1;
+            self.since_step = 0;
+            // the next rung's cost is not known yet: start its average afresh
+            self.smoothed_ms = None;
+            return true;
+        }
+        false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A frame's cost on a slow machine: a fixed part plus the views'
+    /// pixels (3D view 18 ms at full resolution, endoscope 14 ms).
+    fn cost(r: Resolution) -> f64 {
+        12.0 + 36.0 * f64::from(r.view3d * r.view3d) + 14.0 * f64::from(r.endoscope * r.endoscope)
+    }
+
+    #[test]
+    fn a_slow_machine_settles_on_the_finest_rung_within_budget() {
+        let mut b = FrameBudget::new(33.0, 0);
+        for _ in 0..600 {
+            let c = cost(b.resolution());
+            b.frame(c);
+        }
+        let r = b.resolution();
+        assert!(cost(r) <= 33.0, "{r:?}: {} ms", cost(r));
+        // and not coarser than it needs: the next finer rung is over budget
+        assert!(b.rung() > 0 && cost(LADDER[b.rung() - 1]) > 33.0 * b.up_share, "{r:?}");
+    }
+
+    #[test]
+    fn it_does_not_hunt_between_two_rungs() {
+        let mut b = FrameBudget::new(33.0, 0);
+        let mut steps = 0;
+        for k in 0..3000 {
+            let c = cost(b.resolution());
+            if b.frame(c) && k > 300 {
+                steps += 1;
+            }
+        }
+        assert_eq!(steps, 0, "settled after 300 frames, then no step");
+    }
+
+    #[test]
+    fn a_fast_machine_climbs_to_full_resolution_and_a_stall_is_not_a_cost() {
+        let mut b = FrameBudget::new(33.0, 3);
+        for _ in 0..1000 {
+            b.frame(8.0);
+        }
+        assert_eq!(b.rung(), 0);
+        // one frame of a second (a stall): no step down
+        assert!(!b.frame(1000.0));
+        for _ in 0..3 {
+            b.frame(8.0);
+        }
+        assert_eq!(b.rung(), 0);
+        // nonsense is ignored
+        assert!(!b.frame(f64::NAN) && !b.frame(-1.0));
+    }
+}

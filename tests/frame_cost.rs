@@ -51,9 +51,8 @@ fn milliseconds_per_console_frame() {
         });
     h.run_steps(40);
     let view = frame_view(&rs);
-    // the views' resolutions side by side: rung 2 is what the screen drew on
-    // a software rasteriser before the frame budget (3D view at half
-    // resolution, endoscope at its size), rung 6 the coarsest it goes to
+    // the views' resolutions side by side: rung 0 the full resolution, rung 2
+    // where a software rasteriser starts, rung 6 the coarsest
     for rung in [0, 2, 4, 6] {
         h.state_mut().set_resolution_rung(rung);
         h.run_steps(3);
@@ -222,4 +221,67 @@ fn frame_view(rs: &egui_wgpu::RenderState) -> wgpu::TextureView {
             view_formats: &[],
         })
         .create_view(&wgpu::TextureViewDescriptor::default())
+}
+
+/// What each costly view costs the adapter by itself, at each resolution
+/// the frame budget may choose: the 3D view (the demo's scene at its pose
+/// after homing) and the simulated endoscope (the phantom from the tip),
+/// each drawn offscreen and waited for.
+#[test]
+#[ignore = "benchmark: prints milliseconds per view"]
+fn milliseconds_per_view_and_resolution() {
+    use dissector_console::ui::endoscope::{EndoscopeRenderer, Output};
+    use dissector_console::ui::scene_renderer::{SceneRenderer, sample_count};
+    use dissector_console::ui::view3d::View3d;
+    let robot = Robot::default();
+    let mut c = Controller::new(demo_device(robot.clone(), 3), ControlConfig::default(), true);
+    let mut t = 0;
+    assert!(tick_until_homed(&mut c, &mut t, 30_000_000));
+    let snapshot = c.snapshot(t);
+    let rs = egui_kittest::wgpu::create_render_state(egui_kittest::wgpu::default_wgpu_setup(), Default::default());
+    let video = dissector_console::config::video::VideoConfig::default();
+    let view = View3d::new(robot.clone(), None, &video.phantom, video.simulated.fov_deg.to_radians(), true);
+    let scene = view.scene(&snapshot);
+    let mut scene_r = SceneRenderer::new(&rs.device, sample_count(&rs.adapter), None);
+    let mut endo = EndoscopeRenderer::new(&rs.device);
+    let pose = robot.forward(&snapshot.device.measured.expect("measured joints")).base_from_tip;
+    // the 3D view's place on the 1280x800 screen: 375 x 610 points
+    let full = (375.0f32, 610.0f32);
+    let wait = |rs: &egui_wgpu::RenderState| {
+        let _ = rs.device.poll(wgpu::PollType::wait_indefinitely());
+    };
+    println!("adapter: {:?}", rs.adapter.get_info().name);
+    for (k, r) in dissector_console::ui::budget::LADDER.iter().enumerate() {
+        let size = ((full.0 * r.view3d).round() as u32, (full.1 * r.view3d).round() as u32);
+        let mut ms3 = Vec::new();
+        for _ in 0..15 {
+            let t = Instant::now();
+            let mut enc = rs.device.create_command_encoder(&wgpu::CommandEncoderDescriptor::default());
+            scene_r.render(&rs.device, &rs.queue, &mut enc, &scene, &view.camera(), size);
+            rs.queue.submit([enc.finish()]);
+            wait(&rs);
+            ms3.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        let mut settings = video.simulated;
+        settings.width_px = ((settings.width_px as f32 * r.endoscope).round() as u32).max(16);
+        settings.height_px = ((settings.height_px as f32 * r.endoscope).round() as u32).max(16);
+        let mut mse = Vec::new();
+        for _ in 0..15 {
+            let t = Instant::now();
+            endo.render(&rs.device, &rs.queue, &video.phantom, &pose, &settings, Output::Image);
+            wait(&rs);
+            mse.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        ms3.sort_by(f64::total_cmp);
+        mse.sort_by(f64::total_cmp);
+        println!(
+            "rung {k}: 3D view {}x{} px median {:.1} ms; simulated endoscope {}x{} px median {:.1} ms",
+            size.0,
+            size.1,
+            ms3[ms3.len() / 2],
+            settings.width_px,
+            settings.height_px,
+            mse[mse.len() / 2]
+        );
+    }
 }

@@ -17,37 +17,41 @@ pub struct Resolution {
     pub endoscope: f32,
 }
 
-/// From full resolution down to the coarsest the screen accepts: the 3D
-/// view at a quarter of the screen's pixels per side at worst, the
-/// endoscope at half its size.
+/// From full resolution down to the coarsest the screen accepts. The
+/// simulated endoscope goes first: on a software rasteriser it is what
+/// costs (`tests/frame_cost.rs`, `milliseconds_per_view_and_resolution`,
+/// llvmpipe on 2 cores: the endoscope 32 ms at 320×320 px, 17.5 ms at
+/// 240×240, 8.2 ms at 160×160; the 3D view 2.9 ms at full size, 1.1 ms at a
+/// quarter), so the 3D view keeps its sharpness longest; at worst the
+/// endoscope at about a third of its size and the 3D view at a third.
 pub const LADDER: [Resolution; 7] = [
     Resolution {
         view3d: 1.0,
         endoscope: 1.0,
     },
     Resolution {
+        view3d: 1.0,
+        endoscope: 0.75,
+    },
+    Resolution {
+        view3d: 1.0,
+        endoscope: 0.5,
+    },
+    Resolution {
         view3d: 0.75,
-        endoscope: 1.0,
-    },
-    Resolution {
-        view3d: 0.5,
-        endoscope: 1.0,
-    },
-    Resolution {
-        view3d: 0.5,
-        endoscope: 0.75,
-    },
-    Resolution {
-        view3d: 0.35,
-        endoscope: 0.75,
-    },
-    Resolution {
-        view3d: 0.35,
         endoscope: 0.5,
     },
     Resolution {
-        view3d: 0.25,
+        view3d: 0.5,
         endoscope: 0.5,
+    },
+    Resolution {
+        view3d: 0.5,
+        endoscope: 0.35,
+    },
+    Resolution {
+        view3d: 0.35,
+        endoscope: 0.35,
     },
 ];
 
@@ -61,13 +65,24 @@ pub struct FrameBudget {
     smoothed_ms: Option<f64>,
     /// Frames since the last step.
     since_step: u32,
+    /// Frames in a row over the target.
+    over: u32,
+    /// Frames seen.
+    frames: u64,
+    /// The rung last left for being over budget, and when: not tried again
+    /// for [`RETRY_AFTER`] frames, so the budget does not hunt.
+    too_costly: Option<(usize, u64)>,
 }
 
-/// Frames a step down waits for (the last one to show in the average).
+/// Frames in a row over budget before a step down (one slow frame, a
+/// stall or a log line's layout, is not the views' cost).
 const DOWN_AFTER: u32 = 8;
 /// Frames a step up waits for: longer, so that the finer rung is tried
 /// only when the coarser has held for a while.
 const UP_AFTER: u32 = 90;
+/// Frames before a rung found too costly is tried again (the scene may
+/// have become cheaper): about half a minute at 50 frames a second.
+pub const RETRY_AFTER: u64 = 1500;
 
 impl FrameBudget {
     /// A budget of `target_ms` a frame, starting on `rung` of [`LADDER`].
@@ -75,10 +90,13 @@ impl FrameBudget {
     pub fn new(target_ms: f64, rung: usize) -> Self {
         Self {
             target_ms,
-            up_share: 0.6,
+            up_share: 0.75,
             rung: rung.min(LADDER.len() - 1),
             smoothed_ms: None,
             since_step: 0,
+            over: 0,
+            frames: 0,
+            too_costly: None,
         }
     }
 
@@ -103,18 +121,32 @@ impl FrameBudget {
         if !interval_ms.is_finite() || interval_ms <= 0.0 {
             return false;
         }
-        // a frame after a pause (the window hidden, a stall) says nothing
-        // about the views' cost: it does not count
-        let ms = interval_ms.min(4.0 * self.target_ms);
+        self.frames += 1;
+        // a frame after a pause (the window hidden, a stall) says little
+        // about the views' cost: it counts as two budgets at most
+        let ms = interval_ms.min(2.0 * self.target_ms);
         let s = self.smoothed_ms.map_or(ms, |s| 0.8 * s + 0.2 * ms);
         self.smoothed_ms = Some(s);
         self.since_step = self.since_step.saturating_add(1);
-        if s > self.target_ms && self.since_step >= DOWN_AFTER && self.rung + 1 < LADDER.len() {
+        // over budget: the average, and this frame itself (a few stalled
+        // frames lift the average for a while, the frames after them are
+        // within budget again)
+        self.over = if s > self.target_ms && ms > self.target_ms {
+            self.over.saturating_add(1)
+        } else {
+            0
+        };
+        if self.over >= DOWN_AFTER && self.since_step >= DOWN_AFTER && self.rung + 1 < LADDER.len() {
+            self.too_costly = Some((self.rung, self.frames));
             self.rung += 1;
             self.since_step = 0;
+            self.over = 0;
             return true;
         }
-        if s < self.up_share * self.target_ms && self.since_step >= UP_AFTER && self.rung > 0 {
+        let blocked = self
+            .too_costly
+            .is_some_and(|(k, at)| self.rung > 0 && k == self.rung - 1 && self.frames - at < RETRY_AFTER);
+        if s < self.up_share * self.target_ms && self.since_step >= UP_AFTER && self.rung > 0 && !blocked {
             self.rung -= 1;
             self.since_step = 0;
             // the next rung's cost is not known yet: start its average afresh
@@ -129,10 +161,11 @@ impl FrameBudget {
 mod tests {
     use super::*;
 
-    /// A frame's cost on a slow machine: a fixed part plus the views'
-    /// pixels (3D view 18 ms at full resolution, endoscope 14 ms).
+    /// A frame's cost on a slow machine: egui's own part plus the views'
+    /// pixels (what `frame_cost` measured here: the 3D view 2.9 ms at full
+    /// resolution, the endoscope 32 ms).
     fn cost(r: Resolution) -> f64 {
-        12.0 + 36.0 * f64::from(r.view3d * r.view3d) + 14.0 * f64::from(r.endoscope * r.endoscope)
+        12.0 + 2.9 * f64::from(r.view3d * r.view3d) + 32.0 * f64::from(r.endoscope * r.endoscope)
     }
 
     #[test]
@@ -151,14 +184,37 @@ mod tests {
     #[test]
     fn it_does_not_hunt_between_two_rungs() {
         let mut b = FrameBudget::new(33.0, 0);
-        let mut steps = 0;
-        for k in 0..3000 {
+        let mut steps = Vec::new();
+        for k in 0..6000u64 {
             let c = cost(b.resolution());
             if b.frame(c) && k > 300 {
-                steps += 1;
+                steps.push(k);
             }
         }
-        assert_eq!(steps, 0, "settled after 300 frames, then no step");
+        // once settled, only a retry of the finer rung now and then (a step
+        // up and straight back down), at most one a RETRY_AFTER
+        assert!(steps.len() <= 2 * (6000 / RETRY_AFTER as usize), "{steps:?}");
+        for pair in steps.chunks(2) {
+            if let [up, down] = pair {
+                assert!(down - up <= 20, "a failed retry comes straight back: {steps:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn one_slow_frame_is_not_a_step_down() {
+        // 24 ms: within budget, not far enough under it to step up
+        let mut b = FrameBudget::new(28.0, 2);
+        for _ in 0..100 {
+            b.frame(24.0);
+        }
+        for _ in 0..3 {
+            b.frame(200.0);
+        }
+        for _ in 0..20 {
+            b.frame(24.0);
+        }
+        assert_eq!(b.rung(), 2, "three stalled frames are no cost of the views");
     }
 
     #[test]
@@ -168,7 +224,7 @@ mod tests {
             b.frame(8.0);
         }
         assert_eq!(b.rung(), 0);
-        // one frame of a second (a stall): no step down
+        // a frame of a second (a stall): no step down
         assert!(!b.frame(1000.0));
         for _ in 0..3 {
             b.frame(8.0);

@@ -1,5 +1,5 @@
 //! The screen: the teleoperation window (`app`) and its panels and windows,
-//! one file each (`status`, `video_panel` with `endoscope`, `view3d` with
+//! one file each (`status`, `video_panel` with `endoscope` and `sim_callback`, `view3d` with
 //! `scene` and `scene_renderer`, `plots`, `calibration_window`,
 //! `validation_panel`, `homing_window`, `image_motion`), with `gpu` and `style` shared by them. It sees the
 //! control loop only through `control::contract` and sends it only
@@ -16,6 +16,7 @@ pub mod image_motion;
 pub mod plots;
 pub mod scene;
 pub mod scene_renderer;
+pub mod sim_callback;
 pub mod status;
 pub mod style;
 pub mod validation_panel;

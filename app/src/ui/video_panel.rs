@@ -5,13 +5,13 @@
 
 use crate::config::video::{VideoConfig, VideoSourceKind};
 use crate::control::contract::{Mode, SegmentSel, Snapshot};
-use crate::ui::endoscope::{EndoscopeRenderer, Output, Placement};
+use crate::ui::endoscope::{EndoscopeRenderer, Placement};
 use crate::ui::image_motion::image_motion;
+use crate::ui::sim_callback::{SimCallback, SimDraw, SimView};
 use crate::video::camera::CameraSource;
 use crate::video::feed::{Clock, FrameSource, VideoFeed};
 use dissector_core::{Joints, Robot};
 use egui::{Color32, Pos2, Vec2};
-use nalgebra::Isometry3;
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
@@ -22,61 +22,6 @@ pub enum Source {
     Camera(u32),
     /// A feed given by the program (tests' synthetic sources).
     Injected,
-}
-
-/// The simulated endoscope: its renderer lives in egui's callback
-/// resources and draws, when due, inside egui's own frame (a paint
-/// callback's `prepare`), into a texture registered with egui.
-struct SimView {
-    rs: egui_wgpu::RenderState,
-    /// The image drawn last (of the renderer's two).
-    current: usize,
-    last_pose: Option<Isometry3<f64>>,
-    last_render: Option<Instant>,
-    /// The size of the image drawn last.
-    last_size: Option<[u32; 2]>,
-}
-
-/// A new simulated image: the phantom, the camera pose, the optics, and
-/// which of the renderer's two images to draw into.
-type SimDraw = (
-    std::sync::Arc<dissector_core::phantom::Phantom>,
-    Isometry3<f64>,
-    crate::config::video::EndoscopeSettings,
-    usize,
-);
-
-/// Each frame: where the image sits; when due, a new image to draw first.
-struct SimCallback {
-    draw: Option<SimDraw>,
-    placement: Placement,
-}
-
-impl egui_wgpu::CallbackTrait for SimCallback {
-    fn prepare(
-        &self,
-        _device: &wgpu::Device,
-        queue: &wgpu::Queue,
-        _sd: &egui_wgpu::ScreenDescriptor,
-        encoder: &mut wgpu::CommandEncoder,
-        res: &mut egui_wgpu::CallbackResources,
-    ) -> Vec<wgpu::CommandBuffer> {
-        if let Some(r) = res.get_mut::<EndoscopeRenderer>() {
-            if let Some((phantom, pose, settings, which)) = &self.draw {
-                // the frame budget may have chosen another size: new
-                // images, drawn now (a size changes only with a draw)
-                r.ensure_target(_device, settings);
-                r.encode(queue, encoder, phantom, pose, settings, Output::Image, *which);
-            }
-            r.place(queue, &self.placement);
-        }
-        Vec::new()
-    }
-    fn paint(&self, _info: egui::PaintCallbackInfo, pass: &mut wgpu::RenderPass<'static>, res: &egui_wgpu::CallbackResources) {
-        if let Some(r) = res.get::<EndoscopeRenderer>() {
-            r.paint(pass);
-        }
-    }
 }
 
 pub struct VideoPanel {

@@ -79,6 +79,12 @@ impl View3d {
         }
     }
 
+    /// The camera the view looks through.
+    #[must_use]
+    pub fn camera(&self) -> OrbitCamera {
+        self.camera
+    }
+
     /// The view's image at `scale` of the screen's pixels (linear).
     pub fn set_resolution(&mut self, scale: f32) {
         self.view_scale = scale.clamp(0.1, 1.0);
@@ -113,7 +119,7 @@ impl View3d {
     /// The scene of snapshot `s`: the commanded tube (the measured one
     /// where nothing is commanded), its tip frame and camera frustum, the
     /// measured ghost, the tip target, the phantom, the workspace boundary.
-    fn scene(&self, s: &Snapshot) -> Scene {
+    pub fn scene(&self, s: &Snapshot) -> Scene {
         let mut scene = Scene::default();
         scene.grid(-18.0);
         // rigid shaft behind the base

@@ -10,13 +10,19 @@ use std::f64::consts::TAU;
 /// radius 6 -> 16 mm, z 47 -> 40 mm, one and a half turns.
 #[must_use]
 pub fn spiral() -> Vec<IkTarget> {
-    let n = 12;
+    spiral_points(12, 1.0).into_iter().map(|p| position(p.x, p.y, p.z)).collect()
+}
+
+/// [`spiral`] with `n` points (at least 2), its radii scaled by `scale`.
+#[must_use]
+pub fn spiral_points(n: usize, scale: f64) -> Vec<Point3<f64>> {
+    let n = n.max(2);
     (0..n)
         .map(|k| {
             let f = k as f64 / (n - 1) as f64;
             let angle = 1.5 * TAU * f;
-            let radius = 6.0 + 10.0 * f;
-            position(radius * angle.cos(), radius * angle.sin(), 47.0 - 7.0 * f)
+            let radius = (6.0 + 10.0 * f) * scale;
+            Point3::new(radius * angle.cos(), radius * angle.sin(), 47.0 - 7.0 * f)
         })
         .collect()
 }
@@ -24,11 +30,17 @@ pub fn spiral() -> Vec<IkTarget> {
 /// A 200-point circle of radius 12 mm about base z at z = 44 mm.
 #[must_use]
 pub fn circle() -> Vec<IkTarget> {
-    let n = 200;
+    circle_points(200, 12.0).into_iter().map(|p| position(p.x, p.y, p.z)).collect()
+}
+
+/// [`circle`] with `n` points of radius `radius_mm` (the first is not
+/// repeated at the end).
+#[must_use]
+pub fn circle_points(n: usize, radius_mm: f64) -> Vec<Point3<f64>> {
     (0..n)
         .map(|k| {
             let angle = TAU * k as f64 / n as f64;
-            position(12.0 * angle.cos(), 12.0 * angle.sin(), 44.0)
+            Point3::new(radius_mm * angle.cos(), radius_mm * angle.sin(), 44.0)
         })
         .collect()
 }

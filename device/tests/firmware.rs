@@ -81,6 +81,15 @@ impl Drop for Qemu {
     }
 }
 
+/// One QEMU at a time in this binary: two emulators on a 2-core machine
+/// slow the real-time one below real time (its simulated motors then lag
+/// the console's commands and the supervisor's tracking check stops them).
+static ONE_QEMU: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_qemu() -> std::sync::MutexGuard<'static, ()> {
+    ONE_QEMU.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 fn qemu(image: &Path, args: &[&str], serial: &str, icount: bool) -> Command {
     let mut c = Command::new("qemu-system-arm");
     c.args(["-machine", "mps2-an386", "-cpu", "cortex-m4", "-nographic", "-monitor", "none"]);
@@ -185,6 +194,7 @@ fn twin(seed: u64) -> SimUnit {
 #[test]
 fn the_firmware_and_the_simulator_send_the_same_frames_for_the_same_script() {
     let Some(image) = firmware() else { return };
+    let _one = one_qemu();
     let seed = 7;
     let s = full_script(seed);
     let dir = std::env::temp_dir().join(format!("fw-script-{}", std::process::id()));
@@ -285,6 +295,7 @@ fn operator(homer: &Homer, dev: &Device<SerialTransport>) -> Option<Action> {
 #[test]
 fn the_console_homes_enables_and_drives_the_firmware_and_its_watchdog_stops_it() {
     let Some(image) = firmware() else { return };
+    let _one = one_qemu();
     let (master, slave) = serialport::TTYPort::pair().expect("a pseudo-terminal pair");
     let path = serialport::SerialPort::name(&slave).expect("slave has a path");
     let child = qemu(&image, &["seed=11"], &path, false)
@@ -418,6 +429,7 @@ fn command_throughput() {
     use serialport::SerialPort;
     use std::io::{Read, Write};
     let Some(image) = firmware() else { return };
+    let _one = one_qemu();
     let (mut master, slave) = serialport::TTYPort::pair().expect("a pseudo-terminal pair");
     let path = serialport::SerialPort::name(&slave).expect("slave has a path");
     let log = std::fs::File::create(std::env::temp_dir().join("fw-throughput.log")).unwrap();
@@ -509,6 +521,7 @@ fn documented_vectors() -> Vec<(String, Vec<u8>)> {
 #[test]
 fn the_documented_vectors_decode_and_encode_alike_on_the_cortex_m4() {
     let Some(image) = firmware() else { return };
+    let _one = one_qemu();
     let vectors = documented_vectors();
     assert!(vectors.len() >= 8, "{} vectors in docs/protocol.md", vectors.len());
     let dir = std::env::temp_dir().join(format!("fw-vectors-{}", std::process::id()));

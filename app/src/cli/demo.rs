@@ -355,7 +355,7 @@ pub fn run(args: DemoArgs) -> ExitCode {
         })),
         "faults": faults,
         "warnings": s.log.iter().filter(|l| l.severity != Severity::Info).map(|l| l.text.clone()).collect::<Vec<_>>(),
-        "ik_status": s.ik_status.map(|x| format!("{x:?}")),
+        "ik_status": s.tracking.map(|t| t.state.name()),
         "ik_solve_us": { "p50": st.ik_p50_us, "p99": st.ik_p99_us, "max": st.ik_max_us },
         "recording": recording,
     });

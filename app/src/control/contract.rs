@@ -4,7 +4,7 @@
 //! ([`ControlPort`]). The screen, the replay and the input pollers see the
 //! loop only through this file. Imports nothing of the crate.
 
-use dissector_core::{IkStatus, Joints};
+use dissector_core::Joints;
 use dissector_device::supervisor::DeviceSnapshot;
 use nalgebra::Point3;
 use std::sync::Arc;
@@ -26,6 +26,65 @@ impl Mode {
             Mode::Tip => "tip",
         }
     }
+}
+
+/// How tip mode's tip follows its target, said as it is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TrackState {
+    /// On the target, within the solver's tolerance.
+    Following,
+    /// The target is reachable but the per-tick step limit (the joints'
+    /// velocity limits) holds the tip back: it gets there.
+    CatchingUp,
+    /// The position is met, the asked direction is not.
+    DirectionNotHeld,
+    /// The target is outside the workspace: the tip holds at the closest
+    /// reachable point (the clamp point).
+    OutOfReach,
+}
+
+impl TrackState {
+    /// What the recording's `/control/tick` `ik_status` says. The names
+    /// are those of `dissector_core::IkStatus`, meaning what they say:
+    /// "Unreachable" only when the target is out of the workspace, a
+    /// reachable target the step limit holds back is "CatchingUp".
+    pub const NAMES: [(TrackState, &'static str); 4] = [
+        (TrackState::Following, "Converged"),
+        (TrackState::CatchingUp, "CatchingUp"),
+        (TrackState::DirectionNotHeld, "PositionOnly"),
+        (TrackState::OutOfReach, "Unreachable"),
+    ];
+
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        Self::NAMES.iter().find(|(s, _)| *s == self).map_or("", |(_, n)| n)
+    }
+
+    #[must_use]
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::NAMES.iter().find(|(_, n)| *n == name).map(|(s, _)| *s)
+    }
+
+    /// As the screen says it, at a glance.
+    #[must_use]
+    pub fn words(self) -> &'static str {
+        match self {
+            TrackState::Following => "on target",
+            TrackState::CatchingUp => "catching up",
+            TrackState::DirectionNotHeld => "direction not held",
+            TrackState::OutOfReach => "OUT OF REACH",
+        }
+    }
+}
+
+/// Tip mode's outcome this tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tracking {
+    pub state: TrackState,
+    /// How far the tip the commanded joints give is from the target asked
+    /// (before any clamp), mm: the lag when catching up, how far outside
+    /// the workspace the target is when out of reach.
+    pub lag_mm: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -234,9 +293,11 @@ pub struct Snapshot {
     pub scale: f64,
     pub source: InputSource,
     pub tour: bool,
+    /// The demo tour's chapter, while it runs.
+    pub tour_chapter: Option<&'static str>,
     pub device: DeviceSnapshot,
-    pub ik_status: Option<IkStatus>,
-    pub out_of_reach: bool,
+    /// Tip mode's tracking (none in segment mode).
+    pub tracking: Option<Tracking>,
     pub singular: bool,
     /// The tip target in tip mode.
     pub target_in_base: Option<Point3<f64>>,

@@ -18,9 +18,11 @@ use crate::control::homing::HomingKeeper;
 use crate::control::inputs::{ButtonAction, Inputs};
 use crate::control::journal::Journal;
 use crate::control::modes::{Speeds, Teleop, TipFollower};
-use crate::control::records::{LogRecord, Record, RecordSink, StatsRecord, TickRecord, ik_status_name};
+use crate::control::records::{LogRecord, Record, RecordSink, StatsRecord};
 use crate::control::ring::SharedRing;
+use crate::control::tick_record::{TickContext, tick_record};
 use crate::control::tour::TourState;
+use crate::control::tour_plan::{Goal, TourPlan};
 use crate::unit::calibrations::CalibrationSource;
 use dissector_core::{Joints, Robot};
 use dissector_device::supervisor::{Device, DeviceSnapshot, SupervisorConfig};
@@ -112,7 +114,7 @@ impl Controller {
             cfg,
             inputs: Inputs::new(cfg.input_timeout_us),
             teleop: Teleop::new(speeds, tip),
-            tour: TourState::new(cfg.tour_after_idle_us),
+            tour: TourState::new(cfg.tour_after_idle_us, TourPlan::for_tour(cfg.tour_after_idle_us, &robot, None)),
             calibration: CalibrationKeeper::new(source, robot),
             homing: HomingKeeper::new(auto_enable),
             environment: None,
@@ -156,7 +158,10 @@ impl Controller {
 
     /// The vessel phantom around the tube (demo mode): the loop measures the
     /// tube's clearance to its wall and warns of contact.
+    /// The demo tour is planned again for it (here, not on a tick).
     pub fn set_phantom(&mut self, phantom: Option<dissector_core::phantom::Phantom>) {
+        let plan = TourPlan::for_tour(self.cfg.tour_after_idle_us, self.device.robot(), phantom.as_ref());
+        self.tour.set_plan(plan);
         self.environment = phantom.map(Environment::new);
     }
 
@@ -251,7 +256,7 @@ impl Controller {
             Intent::Scale(s) => self.teleop.set_scale(s),
             Intent::EStop => {
                 self.device.estop();
-                self.tour.stop();
+                self.tour.stop(now_us);
                 self.say(now_us, Severity::Error, "E-stop pressed: drives off until reset.".into());
             }
             Intent::Reset => {
@@ -261,7 +266,7 @@ impl Controller {
             }
             Intent::Calibration(c) => {
                 if matches!(c, CalibrationIntent::Open { .. }) {
-                    self.tour.set_enabled(false);
+                    self.tour.set_enabled(false, now_us);
                 }
                 self.calibration.intent(now_us, c, &mut self.device, &mut self.journal);
             }
@@ -273,7 +278,7 @@ impl Controller {
                     let why = self.homing.refusal().unwrap_or_default();
                     self.say(now_us, Severity::Warning, format!("The demo tour waits: {why}."));
                 }
-                self.tour.set_enabled(on);
+                self.tour.set_enabled(on, now_us);
             }
             Intent::Homing(a) => self
                 .homing
@@ -372,14 +377,19 @@ impl Controller {
     /// wizard), the tour starts, in tip mode.
     fn tour_or_operator(&mut self, now_us: u64, input: bool) {
         let may_start = self.device.is_enabled() && self.homing.homed() && !self.calibration.wizard_open();
-        if self.tour.update(now_us, input, may_start) {
-            self.teleop.mode = Mode::Tip;
+        if self.tour.update(now_us, input, may_start, self.device.joints()) {
             self.teleop.tip.target = None;
-            self.say(
-                now_us,
-                Severity::Info,
-                "Demo tour: following the spiral and the circle (any input takes over).".into(),
+            let plan = self.tour.plan();
+            let mut text = format!(
+                "Demo tour: {} chapters, {:.0} s a round (any input takes over).",
+                plan.chapters.len(),
+                plan.duration_s()
             );
+            for n in &plan.notes {
+                text.push(' ');
+                text.push_str(n);
+            }
+            self.say(now_us, Severity::Info, text);
         }
     }
 
@@ -401,10 +411,19 @@ impl Controller {
             }
             return Some(j);
         }
-        let target = self.tour.running()?.target(now_us);
-        let j = self.teleop.tip.solve(robot, target, &base);
-        self.figures.ik(self.teleop.tip.solve_us);
-        Some(j)
+        match self.tour.running()?.goal(now_us) {
+            Goal::Tip(target) => {
+                self.teleop.mode = Mode::Tip;
+                let j = self.teleop.tip.solve(robot, target, &base);
+                self.figures.ik(self.teleop.tip.solve_us);
+                Some(j)
+            }
+            Goal::Joints(j, segment) => {
+                self.teleop.mode = Mode::Segment;
+                self.teleop.segment = segment;
+                Some(j)
+            }
+        }
     }
 
     /// The supervisor sends `goal` to the motors; while the wizard is open
@@ -508,14 +527,15 @@ impl Controller {
             self.last_recorded_input_us = Some(i.t_us);
             self.journal.record(Record::Input(*i));
         }
-        let tick = tick_record(
-            now_us,
-            self.device.robot(),
-            &self.teleop,
-            d,
-            input.is_some(),
-            self.figures.last_work_us(),
-        );
+        let env = self.environment.as_ref();
+        let at = TickContext {
+            deadman: input.is_some(),
+            work_us: self.figures.last_work_us(),
+            clearance: env.and_then(Environment::clearance),
+            clot_distance_mm: env.and_then(Environment::clot_distance_mm),
+            tour_chapter: self.tour.chapter(now_us),
+        };
+        let tick = tick_record(now_us, self.device.robot(), &self.teleop, d, &at);
         self.journal.record(Record::Tick(tick));
         if now_us.saturating_sub(self.last_stats_record_us) >= STATS_RECORD_EVERY_US {
             self.last_stats_record_us = now_us;
@@ -562,13 +582,9 @@ impl Controller {
                 |i| i.source,
             ),
             tour: self.tour.running().is_some(),
+            tour_chapter: self.tour.chapter(now_us),
             device: d,
-            ik_status: if tip_mode && wizard.is_none() {
-                self.teleop.tip.status
-            } else {
-                None
-            },
-            out_of_reach: self.teleop.tip.out_of_reach,
+            tracking: self.teleop.tip.tracking.filter(|_| tip_mode && wizard.is_none()),
             singular,
             target_in_base: if tip_mode { self.teleop.tip.target } else { None },
             log: self.journal.lines(),
@@ -595,101 +611,5 @@ impl Controller {
     #[must_use]
     pub fn compute_stats(&self, now_us: u64) -> LoopStats {
         self.figures.compute(now_us)
-    }
-}
-
-/// The recording's record of one tick.
-fn tick_record(now_us: u64, robot: &Robot, teleop: &Teleop, d: &DeviceSnapshot, deadman: bool, work_us: f64) -> TickRecord {
-    let cpt = robot.transmission.magnetic_counts_per_turn;
-    let motor_targets = d.commanded.map(|c| {
-        let counts = Robot::counts_from_motor_angles(&robot.motor_angles(&robot.in_force(&c)), cpt);
-        counts.map(|x| x as i32)
-    });
-    let tip = teleop.mode == Mode::Tip;
-    TickRecord {
-        t_us: now_us,
-        mode: teleop.mode.name(),
-        segment: teleop.segment.name(),
-        deadman,
-        enabled: d.enabled,
-        estop: d.estop,
-        commanded: d.commanded,
-        measured: d.measured,
-        motor_targets,
-        magnetic_counts: d.telemetry.as_ref().map(|t| t.motors.map(|m| m.magnetic_counts)),
-        ik_status: tip.then_some(teleop.tip.status).flatten().map(ik_status_name),
-        ik_us: tip.then_some(teleop.tip.solve_us),
-        ik_iterations: tip.then_some(teleop.tip.iterations),
-        out_of_reach: teleop.tip.out_of_reach,
-        work_us,
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use dissector_core::IkStatus;
-    use dissector_device::link::LinkState;
-
-    fn device_at(commanded: Option<Joints>) -> DeviceSnapshot {
-        DeviceSnapshot {
-            link: LinkState::Connected,
-            unit: None,
-            unit_state: None,
-            enabled: true,
-            estop: false,
-            faults: Vec::new(),
-            commanded,
-            measured: commanded,
-            limited: [false; 6],
-            telemetry: None,
-            sensors: None,
-        }
-    }
-
-    #[test]
-    fn a_tick_record_names_the_mode_and_carries_ik_figures_only_in_tip_mode() {
-        let robot = Robot::default();
-        let speeds = Speeds {
-            tip_mm_s: 6.0,
-            insert_mm_s: 4.0,
-        };
-        let mut teleop = Teleop::new(speeds, TipFollower::new(&robot, 1000.0, [1.0; 6]));
-        teleop.tip.status = Some(IkStatus::PositionOnly);
-        teleop.tip.solve_us = 3.5;
-        teleop.tip.iterations = 7;
-        let j = Joints {
-            q_p_mm: 2.0,
-            ..Joints::default()
-        };
-        let seg = tick_record(5, &robot, &teleop, &device_at(Some(j)), true, 12.0);
-        assert_eq!(
-            (seg.t_us, seg.mode, seg.segment, seg.deadman, seg.work_us),
-            (5, "segment", "distal", true, 12.0)
-        );
-        assert_eq!(
-            (seg.ik_status, seg.ik_us, seg.ik_iterations),
-            (None, None, None),
-            "no IK in segment mode"
-        );
-        // the motor targets are the transmission's for the commanded joints:
-        // 2 mm of proximal translation turns the two lead motors (the
-        // distal module rides on the proximal one), no rotation or pull
-        let straight = tick_record(5, &robot, &teleop, &device_at(Some(Joints::default())), true, 0.0);
-        let (a, b) = (seg.motor_targets.unwrap(), straight.motor_targets.unwrap());
-        let moved: Vec<usize> = (0..6).filter(|&m| a[m] != b[m]).collect();
-        assert_eq!(moved, [2, 5], "{a:?} vs {b:?}");
-        let turns = 2.0 / robot.transmission.proximal.lead_pitch_mm * robot.drives()[2].gear_ratio;
-        let counts = turns * f64::from(robot.transmission.magnetic_counts_per_turn);
-        assert!((f64::from(a[2]) - counts).abs() <= 1.0, "{} counts for {turns} motor turns", a[2]);
-        teleop.set_mode(Mode::Tip);
-        teleop.tip.status = Some(IkStatus::PositionOnly);
-        let tip = tick_record(6, &robot, &teleop, &device_at(None), false, 0.0);
-        assert_eq!(tip.mode, "tip");
-        assert_eq!(
-            (tip.ik_status, tip.ik_us, tip.ik_iterations),
-            (Some("PositionOnly"), Some(3.5), Some(7))
-        );
-        assert_eq!(tip.motor_targets, None, "nothing commanded, no targets");
     }
 }

@@ -24,6 +24,19 @@ fn section_name(s: Section) -> &'static str {
     }
 }
 
+/// The tube's closest approach to `phantom`'s wall at `joints` (the
+/// backbone every millimetre, each section with its own radius).
+#[must_use]
+pub fn tube_clearance(phantom: &Phantom, robot: &Robot, joints: &Joints) -> Option<Clearance> {
+    let (rp, rd) = (robot.proximal.diameter_mm() / 2.0, robot.distal.diameter_mm() / 2.0);
+    let backbone = robot.backbone(joints, 1.0);
+    phantom.clearance(&backbone, |s| match s {
+        Section::Proximal => rp,
+        Section::Distal => rd,
+        Section::Tool => 0.2,
+    })
+}
+
 impl Environment {
     #[must_use]
     pub fn new(phantom: Phantom) -> Self {
@@ -58,13 +71,7 @@ impl Environment {
     }
 
     fn measure(&mut self, robot: &Robot, joints: &Joints) -> Option<(Severity, String)> {
-        let (rp, rd) = (robot.proximal.diameter_mm() / 2.0, robot.distal.diameter_mm() / 2.0);
-        let backbone = robot.backbone(joints, 1.0);
-        let c = self.phantom.clearance(&backbone, |s| match s {
-            Section::Proximal => rp,
-            Section::Distal => rd,
-            Section::Tool => 0.2,
-        });
+        let c = tube_clearance(&self.phantom, robot, joints);
         let tip = robot.forward(joints).tip_in_base();
         self.clot_distance_mm = self.phantom.clot.map(|_| self.phantom.clot_distance_mm(&tip));
         let was = self.clearance.is_some_and(|c| c.contact());

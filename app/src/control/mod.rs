@@ -1,8 +1,8 @@
 //! The control loop. `contract` and `records` are what the rest of the
 //! console sees of it (intents, snapshots, the port, the records handed to
 //! a sink); `controller` is one tick, as a pipeline of the stages beside it
-//! (`inputs`, `modes`, `tour`, `calibration`, `homing`, `environment`,
-//! `journal`, `figures`); `realtime` runs it on its own thread, `stepped` on a
+//! (`inputs`, `modes`, `tour` and `tour_plan`, `calibration`, `homing`,
+//! `environment`, `journal`, `figures`, `tick_record`); `realtime` runs it on its own thread, `stepped` on a
 //! simulated clock. It imports `unit` (calibration files) and `platform`,
 //! never the screen, the session or the command lines.
 
@@ -19,7 +19,9 @@ pub mod realtime;
 pub mod records;
 pub mod ring;
 pub mod stepped;
+pub mod tick_record;
 pub mod tour;
+pub mod tour_plan;
 
 #[cfg(test)]
 mod tests;

@@ -7,14 +7,21 @@
 //! - Tip mode: the stick moves the tip target in the camera image (up = tip
 //!   x, the handle mark; right = tip y; the triggers along the tip's z), and
 //!   inverse kinematics, warm-started from the measured joints with a
-//!   per-tick step limit, follows it; a target out of reach is clamped to
-//!   the closest reachable tip.
+//!   per-tick step limit, follows it. When it does not meet the target, the
+//!   same solve without the step limit says why: reachable (the tip is
+//!   catching up, held back by the joints' velocity limits) or out of the
+//!   workspace (out of reach: the target is clamped to the closest
+//!   reachable tip).
 
-use crate::control::contract::{InputSample, Mode, SegmentSel};
+use crate::control::contract::{InputSample, Mode, SegmentSel, TrackState, Tracking};
 use dissector_core::ik::IkOptions;
 use dissector_core::{IkSolver, IkStatus, IkTarget, Joints, Robot};
 use nalgebra::{Point3, Vector3};
 use std::time::Instant;
+
+/// A reconfiguration goes on while the target stays within this of the one
+/// it was planned for, mm.
+const RECONFIGURE_KEEP_MM: f64 = 0.5;
 
 /// A nested depth below this counts as "at the boundary" for bending.
 const NESTED_SNAP_MM: f64 = 0.05;
@@ -98,11 +105,19 @@ pub fn steer_tip(
 
 /// Tip mode's inverse kinematics and its last outcome.
 pub struct TipFollower {
+    /// With the per-tick step limit: what the joints are asked this tick.
     ik: IkSolver,
+    /// Without it: whether a target the limited solve does not meet is
+    /// reachable at all (and its closest reachable tip when not).
+    reach: IkSolver,
+    /// The per-tick step limit of each joint (mm or rad).
+    step: [f64; 6],
+    /// A reconfiguration under way: the target it is for and the joints
+    /// the unlimited solve found for it.
+    toward: Option<(Point3<f64>, Joints)>,
     /// The tip target (clamped to the reachable tip when out of reach).
     pub target: Option<Point3<f64>>,
-    pub status: Option<IkStatus>,
-    pub out_of_reach: bool,
+    pub tracking: Option<Tracking>,
     /// The last solve: wall time (a diagnostic, never a control input) and
     /// FK + Jacobian evaluations.
     pub solve_us: f64,
@@ -126,35 +141,90 @@ impl TipFollower {
         );
         Self {
             ik,
+            reach: IkSolver::new(robot),
+            step,
+            toward: None,
             target: None,
-            status: None,
-            out_of_reach: false,
+            tracking: None,
             solve_us: 0.0,
             iterations: 0,
         }
     }
 
-    /// IK towards `target`, warm from `base`; the target is clamped to what
-    /// is reachable.
+    /// IK towards `target`, warm from `base`, one tick's step at most; the
+    /// target is clamped to what is reachable.
     pub fn solve(&mut self, robot: &Robot, target: Point3<f64>, base: &Joints) -> Joints {
         let began = Instant::now();
-        let s = self.ik.solve(
-            &IkTarget {
-                tip_in_base: target,
-                z_in_base: None,
-            },
-            Some(base),
-        );
+        let (joints, state, clamp) = self.follow(robot, target, base);
         self.solve_us = began.elapsed().as_secs_f64() * 1e6;
+        let lag_mm = match clamp {
+            Some(c) => (c - target).norm(),
+            None => (robot.forward(&joints).tip_in_base() - target).norm(),
+        };
+        self.tracking = Some(Tracking { state, lag_mm });
+        self.target = Some(clamp.unwrap_or(target));
+        joints
+    }
+
+    /// This tick's joints, the tracking state and (out of reach) the
+    /// clamp point.
+    fn follow(&mut self, robot: &Robot, target: Point3<f64>, base: &Joints) -> (Joints, TrackState, Option<Point3<f64>>) {
+        // a reconfiguration under way goes on while the target stays put
+        if let Some((for_target, goal)) = self.toward {
+            if (for_target - target).norm() <= RECONFIGURE_KEEP_MM {
+                let (joints, arrived) = self.step_towards(robot, base, &goal);
+                if arrived {
+                    self.toward = None;
+                }
+                self.iterations = 0;
+                return (joints, TrackState::CatchingUp, None);
+            }
+            self.toward = None;
+        }
+        let goal = IkTarget {
+            tip_in_base: target,
+            z_in_base: None,
+        };
+        let s = self.ik.solve(&goal, Some(base));
         self.iterations = s.iterations;
-        self.status = Some(s.status);
-        self.out_of_reach = s.status == IkStatus::Unreachable && !s.step_limited;
-        self.target = Some(if self.out_of_reach {
-            robot.forward(&s.joints).tip_in_base()
-        } else {
-            target
-        });
-        s.joints
+        match s.status {
+            IkStatus::Converged => (s.joints, TrackState::Following, None),
+            IkStatus::PositionOnly => (s.joints, TrackState::DirectionNotHeld, None),
+            IkStatus::Unreachable => {
+                // Not met this tick: held back by the step limit, or out of
+                // the workspace? The unlimited solve from the same joints
+                // (with its restarts) decides.
+                let r = self.reach.solve(&goal, Some(base));
+                self.iterations += r.iterations;
+                if r.status == IkStatus::Unreachable {
+                    return (s.joints, TrackState::OutOfReach, Some(robot.forward(&r.joints).tip_in_base()));
+                }
+                if s.step_limited {
+                    return (s.joints, TrackState::CatchingUp, None);
+                }
+                // Reachable, but not by the local solve from here (a target
+                // that jumped across the workspace): the joints move to the
+                // unlimited solve's, one tick's step at a time.
+                self.toward = Some((target, r.joints));
+                let (joints, _) = self.step_towards(robot, base, &r.joints);
+                (joints, TrackState::CatchingUp, None)
+            }
+        }
+    }
+
+    /// One tick's step from `base` towards `goal`; whether it got there.
+    fn step_towards(&self, robot: &Robot, base: &Joints, goal: &Joints) -> (Joints, bool) {
+        let (from, to) = (robot.in_force(base).to_vector(), goal.to_vector());
+        let d = to - from;
+        let stepped = nalgebra::Vector6::from_fn(|i, _| from[i] + d[i].clamp(-self.step[i], self.step[i]));
+        let arrived = (0..6).all(|i| d[i].abs() <= self.step[i]);
+        (robot.in_force(&Joints::from_vector(&stepped)), arrived)
+    }
+
+    /// Whether the last solve found the target out of the workspace.
+    #[must_use]
+    pub fn out_of_reach(&self) -> bool {
+        self.tracking.is_some_and(|t| t.state == TrackState::OutOfReach)
     }
 }
 
@@ -335,10 +405,10 @@ mod tests {
         for _ in 0..50 {
             j = tip.solve(&robot, far, &j);
         }
-        assert!(tip.out_of_reach);
+        assert!(tip.out_of_reach());
         let clamped = tip.target.unwrap();
         assert!(
-            (clamped - robot.forward(&j).tip_in_base()).norm() < 1e-9,
+            (clamped - robot.forward(&j).tip_in_base()).norm() < 1e-6,
             "the target is the reachable tip"
         );
         // a reachable one is kept as given
@@ -347,8 +417,85 @@ mod tests {
             ..Joints::default()
         });
         tip.solve(&robot, near.tip_in_base(), &Joints::default());
-        assert!(!tip.out_of_reach);
+        assert!(!tip.out_of_reach());
         assert_eq!(tip.target, Some(near.tip_in_base()));
+    }
+
+    /// The follower as the console builds it: 1 kHz, the supervisor's
+    /// velocity limits.
+    fn console_follower(robot: &Robot) -> TipFollower {
+        TipFollower::new(
+            robot,
+            1000.0,
+            dissector_device::supervisor::SupervisorConfig::default().max_velocity,
+        )
+    }
+
+    #[test]
+    fn a_target_outside_the_workspace_is_out_of_reach_from_the_first_tick_and_clamped() {
+        let robot = Robot::default();
+        let mut tip = console_follower(&robot);
+        // beyond the tube's length ahead, and far to the side of the base
+        for far in [Point3::new(0.0, 0.0, 120.0), Point3::new(60.0, 0.0, 10.0)] {
+            let mut j = Joints::default();
+            for tick in 0..2000 {
+                j = tip.solve(&robot, far, &j);
+                let t = tip.tracking.expect("a tip-mode outcome");
+                assert_eq!(t.state, TrackState::OutOfReach, "tick {tick}, {far}");
+                let clamp = tip.target.expect("a clamp point");
+                assert!((t.lag_mm - (clamp - far).norm()).abs() < 1e-9, "the lag says how far out it is");
+                assert!(t.lag_mm > 5.0, "{far}: {t:?}");
+            }
+            // the tube settles on the clamp point
+            let clamp = tip.target.unwrap();
+            assert!((robot.forward(&j).tip_in_base() - clamp).norm() < 0.05, "{far}");
+        }
+    }
+
+    #[test]
+    fn a_target_that_jumps_is_caught_up_with_never_out_of_reach() {
+        let robot = Robot::default();
+        let mut tip = console_follower(&robot);
+        // poses across the workspace, each the target for two seconds: every
+        // one reachable by construction (FK of joints in range)
+        let poses = [
+            (8.0, 1.2, 0.5, 0.0, 0.0, 0.0),
+            (2.0, 0.3, -2.0, 6.0, 1.5, 1.0),
+            (9.0, 2.0, 2.5, 8.0, 2.0, -2.5),
+            (0.5, 0.0, 0.0, 0.0, 0.0, 0.0),
+            (5.0, 1.8, -1.0, 3.0, 1.0, 2.0),
+        ];
+        let mut j = Joints::default();
+        let (mut caught_up, mut largest_lag) = (0, 0.0f64);
+        for (k, &(q_p_mm, d_p_mm, phi_p_rad, q_d_mm, d_d_mm, phi_d_rad)) in poses.iter().enumerate() {
+            let goal = Joints {
+                q_p_mm,
+                d_p_mm,
+                phi_p_rad,
+                q_d_mm,
+                d_d_mm,
+                phi_d_rad,
+            };
+            let target = robot.forward(&goal).tip_in_base();
+            let jump = (target - robot.forward(&j).tip_in_base()).norm();
+            assert!(jump > 3.0, "pose {k}: a jump of {jump:.1} mm");
+            for tick in 0..2000 {
+                j = tip.solve(&robot, target, &j);
+                let t = tip.tracking.expect("an outcome");
+                assert_ne!(t.state, TrackState::OutOfReach, "pose {k}, tick {tick}: {t:?}");
+                assert_eq!(tip.target, Some(target), "a reachable target is never clamped");
+                if t.state == TrackState::CatchingUp {
+                    caught_up += 1;
+                    largest_lag = largest_lag.max(t.lag_mm);
+                }
+                if tick == 0 {
+                    assert_eq!(t.state, TrackState::CatchingUp, "pose {k}: just after the jump");
+                }
+            }
+            let t = tip.tracking.unwrap();
+            assert_eq!(t.state, TrackState::Following, "pose {k}: there after two seconds: {t:?}");
+        }
+        assert!(caught_up > 100 && largest_lag > 3.0, "{caught_up} ticks, {largest_lag} mm");
     }
 
     #[test]

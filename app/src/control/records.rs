@@ -68,12 +68,24 @@ pub struct TickRecord {
     pub motor_targets: Option<[i32; 6]>,
     /// Magnetic-encoder counts of the last telemetry.
     pub magnetic_counts: Option<[i32; 6]>,
+    /// Tip mode's tracking ([`crate::control::contract::TrackState::NAMES`]):
+    /// "Converged", "CatchingUp", "PositionOnly" or "Unreachable" (only when
+    /// the target is outside the workspace).
     pub ik_status: Option<&'static str>,
+    /// How far the commanded tip is from the target asked, mm (tip mode).
+    pub tracking_lag_mm: Option<f64>,
     /// Wall time of this tick's inverse solve, microseconds (tip mode).
     pub ik_us: Option<f64>,
     /// FK + Jacobian evaluations of that solve.
     pub ik_iterations: Option<u32>,
     pub out_of_reach: bool,
+    /// With a phantom (demo mode): the tube's closest approach to the
+    /// vessel wall, mm (negative: into it), at the last measurement (every
+    /// 20 ms), and the tip's distance to the clot's surface.
+    pub wall_clearance_mm: Option<f64>,
+    pub clot_distance_mm: Option<f64>,
+    /// The demo tour's chapter while it runs.
+    pub tour_chapter: Option<&'static str>,
     /// Work of the previous iteration, microseconds.
     pub work_us: f64,
 }
@@ -103,38 +115,4 @@ pub trait RecordSink: Send {
     /// The recorder's latest sentence for the operator (disk space, a write
     /// error), once.
     fn take_notice(&self) -> Option<String>;
-}
-
-/// The names the recording gives inverse-kinematics outcomes (`/control/tick`
-/// `ik_status`); replay reads them back with [`ik_status_from_name`].
-const IK_STATUS_NAMES: [(dissector_core::IkStatus, &str); 3] = [
-    (dissector_core::IkStatus::Converged, "Converged"),
-    (dissector_core::IkStatus::PositionOnly, "PositionOnly"),
-    (dissector_core::IkStatus::Unreachable, "Unreachable"),
-];
-
-/// The recording's name of an IK outcome (static: a tick record allocates nothing).
-#[must_use]
-pub fn ik_status_name(status: dissector_core::IkStatus) -> &'static str {
-    IK_STATUS_NAMES.iter().find(|(s, _)| *s == status).map_or("", |(_, n)| n)
-}
-
-/// The IK outcome a recording names, if it is one.
-#[must_use]
-pub fn ik_status_from_name(name: &str) -> Option<dissector_core::IkStatus> {
-    IK_STATUS_NAMES.iter().find(|(_, n)| *n == name).map(|(s, _)| *s)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn ik_outcome_names_read_back() {
-        for (status, name) in IK_STATUS_NAMES {
-            assert_eq!(ik_status_name(status), name);
-            assert_eq!(ik_status_from_name(name), Some(status));
-        }
-        assert_eq!(ik_status_from_name("converged"), None);
-    }
 }

@@ -62,10 +62,15 @@ pub fn channels() -> [(&'static str, &'static str, serde_json::Value); CHANNELS]
                     "measured": joints,
                     "motor_targets": counts,
                     "magnetic_counts": counts,
-                    "ik_status": {"type": ["string", "null"]},
+                    "ik_status": {"type": ["string", "null"], "enum": ["Converged", "CatchingUp", "PositionOnly", "Unreachable", null],
+                        "description": "tip mode's tracking: Converged (on target), CatchingUp (reachable, held back by the per-tick step limit), PositionOnly (direction not held), Unreachable (outside the workspace only)"},
+                    "tracking_lag_mm": {"type": ["number", "null"], "description": "distance from the commanded tip to the target asked, mm (tip mode)"},
                     "ik_us": {"type": ["number", "null"], "description": "wall time of the inverse solve, microseconds"},
                     "ik_iterations": {"type": ["integer", "null"], "description": "FK + Jacobian evaluations of the solve"},
                     "out_of_reach": {"type": "boolean"},
+                    "wall_clearance_mm": {"type": ["number", "null"], "description": "the tube's closest approach to the phantom's wall, mm (below 0: contact), measured every 20 ms (demo mode)"},
+                    "clot_distance_mm": {"type": ["number", "null"], "description": "the tip's distance to the clot's surface, mm (demo mode)"},
+                    "tour_chapter": {"type": ["string", "null"], "description": "the demo tour's chapter while it runs"},
                     "work_us": {"type": "number"}
                 },
                 "required": ["t_us", "mode", "segment", "deadman", "enabled", "estop"]

@@ -5,11 +5,10 @@
 
 use crate::control::contract::{
     CalibrationState, ControlPort, HistorySample, HomingState, InputSource, Intent, LogLine, LoopStats, Mode, Playback, SegmentSel,
-    Severity, Snapshot,
+    Severity, Snapshot, TrackState, Tracking,
 };
-use crate::control::records::ik_status_from_name;
 use crate::session::read::read_recording;
-use dissector_core::{IkStatus, Joints};
+use dissector_core::Joints;
 use dissector_device::link::LinkState;
 use dissector_device::supervisor::DeviceSnapshot;
 use std::cell::RefCell;
@@ -28,8 +27,22 @@ pub struct Tick {
     pub estop: bool,
     pub commanded: Option<Joints>,
     pub measured: Option<Joints>,
-    pub ik_status: Option<IkStatus>,
-    pub out_of_reach: bool,
+    /// Tip mode's tracking as recorded.
+    pub tracking: Option<Tracking>,
+    pub clot_distance_mm: Option<f64>,
+}
+
+/// The tracking a tick records: its `ik_status` and `tracking_lag_mm`. A
+/// recording from before "CatchingUp" was named said "Unreachable" also
+/// for a target the step limit held back; its `out_of_reach` told them
+/// apart.
+fn tracking(v: &serde_json::Value) -> Option<Tracking> {
+    let mut state = v["ik_status"].as_str().and_then(TrackState::from_name)?;
+    if state == TrackState::OutOfReach && v["out_of_reach"].as_bool() == Some(false) {
+        state = TrackState::CatchingUp;
+    }
+    let lag_mm = v["tracking_lag_mm"].as_f64().filter(|x| x.is_finite()).unwrap_or(0.0);
+    Some(Tracking { state, lag_mm })
 }
 
 /// A recording loaded for replay.
@@ -80,8 +93,8 @@ impl Recording {
                     estop: v["estop"].as_bool().unwrap_or(false),
                     commanded: joints(&v["commanded"]),
                     measured: joints(&v["measured"]),
-                    ik_status: v["ik_status"].as_str().and_then(ik_status_from_name),
-                    out_of_reach: v["out_of_reach"].as_bool().unwrap_or(false),
+                    tracking: tracking(&v),
+                    clot_distance_mm: v["clot_distance_mm"].as_f64().filter(|x| x.is_finite()),
                 }),
                 crate::session::channels::IMAGE_TOPIC => {
                     use base64::Engine;
@@ -172,6 +185,7 @@ impl Recording {
             scale: 1.0,
             source: InputSource::None,
             tour: false,
+            tour_chapter: None,
             device: DeviceSnapshot {
                 link: LinkState::Connected,
                 unit: None,
@@ -185,8 +199,7 @@ impl Recording {
                 telemetry: None,
                 sensors: None,
             },
-            ik_status: tick.ik_status,
-            out_of_reach: tick.out_of_reach,
+            tracking: tick.tracking,
             singular: false,
             target_in_base: None,
             log: Arc::new(log),
@@ -194,7 +207,7 @@ impl Recording {
             history: Arc::new(history),
             stick: [0.0; 2],
             clearance: None,
-            clot_distance_mm: None,
+            clot_distance_mm: tick.clot_distance_mm,
             replay: true,
             calibration: CalibrationState::Waiting,
             homing: HomingState::Unknown,

@@ -106,6 +106,20 @@ pub fn fullscreen_pipeline(
     format: wgpu::TextureFormat,
     label: &str,
 ) -> wgpu::RenderPipeline {
+    fullscreen_pipeline_with(device, layout, module, format, label, &[])
+}
+
+/// [`fullscreen_pipeline`] with values for the fragment shader's
+/// pipeline-overridable constants.
+#[must_use]
+pub fn fullscreen_pipeline_with(
+    device: &wgpu::Device,
+    layout: &wgpu::PipelineLayout,
+    module: &wgpu::ShaderModule,
+    format: wgpu::TextureFormat,
+    label: &str,
+    constants: &[(&str, f64)],
+) -> wgpu::RenderPipeline {
     device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
         label: Some(label),
         layout: Some(layout),
@@ -126,7 +140,10 @@ pub fn fullscreen_pipeline(
                 blend: None,
                 write_mask: wgpu::ColorWrites::ALL,
             })],
-            compilation_options: wgpu::PipelineCompilationOptions::default(),
+            compilation_options: wgpu::PipelineCompilationOptions {
+                constants,
+                ..Default::default()
+            },
         }),
         multiview_mask: None,
         cache: None,

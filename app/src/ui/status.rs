@@ -2,9 +2,8 @@
 //! mode, segment, deadman, limits, singularity, IK, homing, calibration, the first
 //! fault) and the log along its bottom.
 
-use crate::control::contract::{CalibrationState, HomingState, Mode, Severity, Snapshot};
+use crate::control::contract::{CalibrationState, HomingState, Mode, Severity, Snapshot, TrackState};
 use crate::ui::style::{AMBER, GREEN, GREY, RED, chip};
-use dissector_core::IkStatus;
 use dissector_device::homing::HomingStatus;
 use dissector_device::link::LinkState;
 use egui::{Color32, RichText};
@@ -59,15 +58,12 @@ pub fn status_strip(ui: &mut egui::Ui, s: &Snapshot) {
             if s.singular { "YES" } else { "no" },
             if s.singular { AMBER } else { GREY },
         );
-        let (ik, ic) = match (s.mode, s.ik_status, s.out_of_reach) {
-            (Mode::Segment, _, _) => ("-", GREY),
-            (_, _, true) => ("OUT OF REACH", AMBER),
-            (_, Some(IkStatus::Converged), _) => ("on target", GREEN),
-            (_, Some(IkStatus::PositionOnly), _) => ("position only", AMBER),
-            (_, Some(IkStatus::Unreachable), _) => ("following", AMBER),
-            (_, None, _) => ("idle", GREY),
+        let (ik, ic) = match (s.mode, s.tracking) {
+            (Mode::Segment, _) => ("-".to_owned(), GREY),
+            (_, None) => ("idle".to_owned(), GREY),
+            (_, Some(t)) => (tracking_words(t), tracking_color(t.state)),
         };
-        chip(ui, "IK", ik, ic);
+        chip(ui, "IK", &ik, ic);
         if !s.replay {
             let (homing, hc) = match &s.homing {
                 HomingState::Unknown => ("-", GREY),
@@ -91,6 +87,28 @@ pub fn status_strip(ui: &mut egui::Ui, s: &Snapshot) {
             chip(ui, "FAULT", &s.device.faults[0].to_string(), RED);
         }
     });
+}
+
+/// Tip mode's tracking in words a surgeon reads at a glance: on target,
+/// catching up (and how far behind), direction not held, or out of reach
+/// (and by how much).
+#[must_use]
+pub fn tracking_words(t: crate::control::contract::Tracking) -> String {
+    match t.state {
+        TrackState::CatchingUp => format!("catching up, {:.1} mm behind", t.lag_mm),
+        TrackState::OutOfReach => format!("OUT OF REACH by {:.1} mm", t.lag_mm),
+        s => s.words().to_owned(),
+    }
+}
+
+/// Only out of reach is a warning.
+#[must_use]
+pub fn tracking_color(s: TrackState) -> Color32 {
+    match s {
+        TrackState::Following => GREEN,
+        TrackState::CatchingUp | TrackState::DirectionNotHeld => Color32::WHITE,
+        TrackState::OutOfReach => AMBER,
+    }
 }
 
 /// The last 40 log lines, newest at the bottom, coloured by severity.

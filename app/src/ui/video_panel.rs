@@ -4,7 +4,7 @@
 //! the camera is missing, lost or stalled.
 
 use crate::config::video::{VideoConfig, VideoSourceKind};
-use crate::control::contract::{Mode, SegmentSel, Snapshot};
+use crate::control::contract::{Mode, SegmentSel, Snapshot, TrackState};
 use crate::ui::endoscope::{EndoscopeRenderer, Placement};
 use crate::ui::image_motion::image_motion;
 use crate::ui::sim_callback::{SimCallback, SimDraw, SimView};
@@ -557,8 +557,8 @@ impl VideoPanel {
         if s.singular {
             warnings.push(("SINGULAR".into(), AMBER));
         }
-        if s.out_of_reach {
-            warnings.push(("OUT OF REACH".into(), AMBER));
+        if let Some(t) = s.tracking.filter(|t| t.state == TrackState::OutOfReach && s.mode == Mode::Tip) {
+            warnings.push((format!("OUT OF REACH by {:.1} mm", t.lag_mm), AMBER));
         }
         let mut y = rect.top() + m + 34.0;
         for (w, c) in warnings {
@@ -571,8 +571,30 @@ impl VideoPanel {
                 rect.right_bottom() + egui::vec2(-m, -m - 120.0),
                 egui::Align2::RIGHT_BOTTOM,
                 &format!("clot {d:.1} mm"),
-                16.0,
+                if s.tour_chapter.is_some() { 20.0 } else { 16.0 },
                 WHITE,
+            );
+        }
+        // tip mode's tracking, when it is not on target (out of reach is a
+        // warning above), and the tour's chapter
+        let mut y = rect.top() + m + 28.0;
+        if let Some(t) = s
+            .tracking
+            .filter(|t| s.mode == Mode::Tip && !calibrating && t.state != TrackState::OutOfReach)
+        {
+            let text = crate::ui::status::tracking_words(t);
+            let color = crate::ui::status::tracking_color(t.state);
+            hud_text(painter, egui::pos2(rect.left() + m, y), egui::Align2::LEFT_TOP, &text, 15.0, color);
+            y += 22.0;
+        }
+        if let Some(ch) = s.tour_chapter {
+            hud_text(
+                painter,
+                egui::pos2(rect.left() + m, y),
+                egui::Align2::LEFT_TOP,
+                &format!("TOUR · {ch}"),
+                16.0,
+                AMBER,
             );
         }
         // the stick compass, bottom right: the thick arrow is where the stick

@@ -38,7 +38,7 @@ fn a_magnet_slipping_silently_on_any_motor_stops_the_drives_naming_that_motor() 
         b.console.handle(b.t_us, Intent::Enable);
         assert!(b.until(2_000, homed_and_on), "{m}: drives on");
         // a sound unit touring every joint: armed, and nothing raised
-        assert!(b.until(100, |s| s.tour), "{m}: the tour runs");
+        assert!(b.until(100, |s| s.tour.is_some()), "{m}: the tour runs");
         assert!(
             !b.until(3_000, |s| !s.device.faults.is_empty()),
             "{m}: {:?}",

@@ -292,11 +292,11 @@ pub struct Snapshot {
     pub clutch: bool,
     pub scale: f64,
     pub source: InputSource,
-    pub tour: bool,
-    /// The demo tour's chapter, while it runs.
-    pub tour_chapter: Option<&'static str>,
+    /// The demo tour's chapter, while the tour runs.
+    pub tour: Option<&'static str>,
     pub device: DeviceSnapshot,
-    /// Tip mode's tracking (none in segment mode).
+    /// Tip mode's tracking (none in segment mode, nor while the calibration
+    /// wizard has the unit).
     pub tracking: Option<Tracking>,
     pub singular: bool,
     /// The tip target in tip mode.

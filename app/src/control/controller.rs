@@ -378,7 +378,6 @@ impl Controller {
     fn tour_or_operator(&mut self, now_us: u64, input: bool) {
         let may_start = self.device.is_enabled() && self.homing.homed() && !self.calibration.wizard_open();
         if self.tour.update(now_us, input, may_start, self.device.joints()) {
-            self.teleop.tip.target = None;
             let plan = self.tour.plan();
             let mut text = format!(
                 "Demo tour: {} chapters, {:.0} s a round (any input takes over).",
@@ -413,14 +412,13 @@ impl Controller {
         }
         match self.tour.running()?.goal(now_us) {
             Goal::Tip(target) => {
-                self.teleop.mode = Mode::Tip;
+                self.teleop.follow_tour(Mode::Tip, self.teleop.segment);
                 let j = self.teleop.tip.solve(robot, target, &base);
                 self.figures.ik(self.teleop.tip.solve_us);
                 Some(j)
             }
             Goal::Joints(j, segment) => {
-                self.teleop.mode = Mode::Segment;
-                self.teleop.segment = segment;
+                self.teleop.follow_tour(Mode::Segment, segment);
                 Some(j)
             }
         }
@@ -581,8 +579,7 @@ impl Controller {
                 },
                 |i| i.source,
             ),
-            tour: self.tour.running().is_some(),
-            tour_chapter: self.tour.chapter(now_us),
+            tour: self.tour.chapter(now_us),
             device: d,
             tracking: self.teleop.tip.tracking.filter(|_| tip_mode && wizard.is_none()),
             singular,

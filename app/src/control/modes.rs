@@ -155,20 +155,18 @@ impl TipFollower {
     /// target is clamped to what is reachable.
     pub fn solve(&mut self, robot: &Robot, target: Point3<f64>, base: &Joints) -> Joints {
         let began = Instant::now();
-        let (joints, state, clamp) = self.follow(robot, target, base);
+        let (joints, state, lag_mm, clamp) = self.follow(robot, target, base);
         self.solve_us = began.elapsed().as_secs_f64() * 1e6;
-        let lag_mm = match clamp {
-            Some(c) => (c - target).norm(),
-            None => (robot.forward(&joints).tip_in_base() - target).norm(),
-        };
         self.tracking = Some(Tracking { state, lag_mm });
         self.target = Some(clamp.unwrap_or(target));
         joints
     }
 
-    /// This tick's joints, the tracking state and (out of reach) the
-    /// clamp point.
-    fn follow(&mut self, robot: &Robot, target: Point3<f64>, base: &Joints) -> (Joints, TrackState, Option<Point3<f64>>) {
+    /// This tick's joints, the tracking state, the lag (see
+    /// [`Tracking::lag_mm`]) and (out of reach) the clamp point.
+    fn follow(&mut self, robot: &Robot, target: Point3<f64>, base: &Joints) -> (Joints, TrackState, f64, Option<Point3<f64>>) {
+        // the tip of joints the solver did not give (a reconfiguration step)
+        let lag = |j: &Joints| (robot.forward(j).tip_in_base() - target).norm();
         // a reconfiguration under way goes on while the target stays put
         if let Some((for_target, goal)) = self.toward {
             if (for_target - target).norm() <= RECONFIGURE_KEEP_MM {
@@ -177,7 +175,7 @@ impl TipFollower {
                     self.toward = None;
                 }
                 self.iterations = 0;
-                return (joints, TrackState::CatchingUp, None);
+                return (joints, TrackState::CatchingUp, lag(&joints), None);
             }
             self.toward = None;
         }
@@ -188,8 +186,8 @@ impl TipFollower {
         let s = self.ik.solve(&goal, Some(base));
         self.iterations = s.iterations;
         match s.status {
-            IkStatus::Converged => (s.joints, TrackState::Following, None),
-            IkStatus::PositionOnly => (s.joints, TrackState::DirectionNotHeld, None),
+            IkStatus::Converged => (s.joints, TrackState::Following, s.p_err_mm, None),
+            IkStatus::PositionOnly => (s.joints, TrackState::DirectionNotHeld, s.p_err_mm, None),
             IkStatus::Unreachable => {
                 // Not met this tick: held back by the step limit, or out of
                 // the workspace? The unlimited solve from the same joints
@@ -197,17 +195,23 @@ impl TipFollower {
                 let r = self.reach.solve(&goal, Some(base));
                 self.iterations += r.iterations;
                 if r.status == IkStatus::Unreachable {
-                    return (s.joints, TrackState::OutOfReach, Some(robot.forward(&r.joints).tip_in_base()));
+                    // the lag: how far outside the workspace the target is
+                    return (
+                        s.joints,
+                        TrackState::OutOfReach,
+                        r.p_err_mm,
+                        Some(robot.forward(&r.joints).tip_in_base()),
+                    );
                 }
                 if s.step_limited {
-                    return (s.joints, TrackState::CatchingUp, None);
+                    return (s.joints, TrackState::CatchingUp, s.p_err_mm, None);
                 }
                 // Reachable, but not by the local solve from here (a target
                 // that jumped across the workspace): the joints move to the
                 // unlimited solve's, one tick's step at a time.
                 self.toward = Some((target, r.joints));
                 let (joints, _) = self.step_towards(robot, base, &r.joints);
-                (joints, TrackState::CatchingUp, None)
+                (joints, TrackState::CatchingUp, lag(&joints), None)
             }
         }
     }
@@ -264,6 +268,19 @@ impl Teleop {
         self.tip.target = None;
         self.joint_goal = None;
         true
+    }
+
+    /// The demo tour drives, in `mode` on `segment` (what the screen
+    /// shows): the operator's segment goal is forgotten, and in segment
+    /// mode the tip target too, so that input takes over from where the
+    /// tube is, never from a goal held before the tour.
+    pub fn follow_tour(&mut self, mode: Mode, segment: SegmentSel) {
+        self.mode = mode;
+        self.segment = segment;
+        self.joint_goal = None;
+        if mode == Mode::Segment {
+            self.tip.target = None;
+        }
     }
 
     /// Another segment: segment mode starts again from where the tube is.

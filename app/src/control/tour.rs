@@ -6,7 +6,7 @@
 //! time, at the chapter it was in, approached from where the tube is then.
 
 use crate::control::contract::SegmentSel;
-use crate::control::tour_plan::{Goal, TourPlan, blend, joint_move_s};
+use crate::control::tour_plan::{Goal, TourPlan, blend, ease, joint_move_s};
 use dissector_core::Joints;
 use std::sync::Arc;
 
@@ -22,6 +22,8 @@ pub struct Tour {
     approach_s: f64,
     /// The chapter the approach leads to, where the tour goes on.
     first: usize,
+    /// Where that chapter starts in a round, s.
+    first_at_s: f64,
 }
 
 impl Tour {
@@ -30,12 +32,14 @@ impl Tour {
     pub fn new(plan: Arc<TourPlan>, start_us: u64, from: Joints, first: usize) -> Self {
         let first = if plan.chapters.is_empty() { 0 } else { first % plan.chapters.len() };
         let approach_s = plan.chapters.get(first).map_or(0.0, |c| joint_move_s(&from, &c.start));
+        let first_at_s = plan.chapters[..first].iter().map(|c| c.duration_s()).sum();
         Self {
             plan,
             start_us,
             from,
             approach_s,
             first,
+            first_at_s,
         }
     }
 
@@ -48,9 +52,8 @@ impl Tour {
         }
         let round = self.plan.duration_s();
         // from the first chapter on, round after round
-        let before: f64 = self.plan.chapters[..self.first].iter().map(|c| c.duration_s()).sum();
         if round > 0.0 {
-            t = (t + before) % round;
+            t = (t + self.first_at_s) % round;
         }
         for (k, c) in self.plan.chapters.iter().enumerate() {
             if t < c.duration_s() {
@@ -71,8 +74,7 @@ impl Tour {
             (Some(k), t) => self.plan.chapters[k].goal_at(t),
             (None, t) => {
                 let to = self.plan.chapters.get(self.first).map_or(self.from, |c| c.start);
-                let f = (1.0 - (std::f64::consts::PI * (t / self.approach_s.max(1e-9)).clamp(0.0, 1.0)).cos()) / 2.0;
-                Goal::Joints(blend(&self.from, &to, f), SegmentSel::Proximal)
+                Goal::Joints(blend(&self.from, &to, ease(t / self.approach_s.max(1e-9))), SegmentSel::Proximal)
             }
         }
     }

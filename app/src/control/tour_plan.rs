@@ -78,7 +78,8 @@ pub struct Chapter {
 
 /// The eased fraction of a move at fraction `u` of its time: cosine, no
 /// jump of speed at either end.
-fn ease(u: f64) -> f64 {
+#[must_use]
+pub fn ease(u: f64) -> f64 {
     (1.0 - (PI * u.clamp(0.0, 1.0)).cos()) / 2.0
 }
 
@@ -117,8 +118,8 @@ impl Chapter {
     }
 
     /// A tip path, eased over its whole length (or a hold of `hold_s` when
-    /// it is a single point).
-    fn tip(name: &'static str, points: Vec<Point3<f64>>, hold_s: f64, start: Joints) -> Self {
+    /// it is a single point). Its start pose is the planner's to set.
+    fn tip(name: &'static str, points: Vec<Point3<f64>>, hold_s: f64) -> Self {
         let mut arc_mm = vec![0.0];
         for w in points.windows(2) {
             arc_mm.push(arc_mm.last().copied().unwrap_or(0.0) + (w[1] - w[0]).norm());
@@ -130,7 +131,7 @@ impl Chapter {
             motion: Motion::Tip(points),
             times_s: vec![0.0, duration],
             arc_mm,
-            start,
+            start: Joints::default(),
             min_clearance_mm: None,
         }
     }
@@ -466,10 +467,7 @@ impl TourPlan {
             .map(|&mm| {
                 let ahead = home + Vector3::z() * mm;
                 let note = (mm < 8.0).then(|| format!("an advance of {mm} mm"));
-                (
-                    Chapter::tip("Tip mode: along the main vessel", vec![home, ahead, home], 0.0, at),
-                    note,
-                )
+                (Chapter::tip("Tip mode: along the main vessel", vec![home, ahead, home], 0.0), note)
             })
             .collect();
         add(&mut plan, &mut at, "Along the main vessel", advance);
@@ -500,21 +498,20 @@ impl TourPlan {
                     _ => Vec::new(),
                 };
                 let entry_tip = robot.forward(&at).tip_in_base();
-                let to_clot = CLOT_GAPS_MM
+                let to_clot: Vec<_> = CLOT_GAPS_MM
                     .iter()
                     .filter(|&&gap| gap < entry_gap)
                     .filter_map(|&gap| clot_branch(p, gap))
-                    .map(|(_, close)| (Chapter::tip("Tip mode: to the clot", vec![entry_tip, close], 0.0, at), None))
+                    .map(|(_, close)| (Chapter::tip("Tip mode: to the clot", vec![entry_tip, close], 0.0), None))
                     .collect();
-                let closer = add(&mut plan, &mut at, "To the clot", to_clot).is_some();
-                {
-                    let close = robot.forward(&at).tip_in_base();
-                    let hold = Chapter::tip("At the clot", vec![close], HOLD_AT_CLOT_S, at);
-                    add(&mut plan, &mut at, "At the clot", vec![(hold, None)]);
-                    if closer {
-                        let back = Chapter::tip("Tip mode: back from the clot", vec![close, entry_tip], 0.0, at);
-                        add(&mut plan, &mut at, "Back from the clot", vec![(back, None)]);
-                    }
+                // closer in tip mode when a pose nearer the clot keeps the margin
+                let closer = !to_clot.is_empty() && add(&mut plan, &mut at, "To the clot", to_clot).is_some();
+                let close = robot.forward(&at).tip_in_base();
+                let hold = Chapter::tip("At the clot", vec![close], HOLD_AT_CLOT_S);
+                add(&mut plan, &mut at, "At the clot", vec![(hold, None)]);
+                if closer {
+                    let back = Chapter::tip("Tip mode: back from the clot", vec![close, entry_tip], 0.0);
+                    add(&mut plan, &mut at, "Back from the clot", vec![(back, None)]);
                 }
                 // out the way it came, from where the tip is now
                 let mut out: Vec<(Joints, SegmentSel)> = way_in.into_iter().rev().collect();
@@ -558,7 +555,7 @@ impl TourPlan {
                         16.0 * s
                     )
                 });
-                spirals.push((Chapter::tip("The paper's spiral", pts, 0.0, at), note));
+                spirals.push((Chapter::tip("The paper's spiral", pts, 0.0), note));
             }
         }
         add(&mut plan, &mut at, "The paper's spiral", spirals);
@@ -577,7 +574,7 @@ impl TourPlan {
                 pts.push(home);
                 let note = (r < 12.0 || dz > 0.0)
                     .then(|| format!("the circle of {r} mm radius (the paper's: 12 mm), {dz} mm further along the vessel"));
-                circles.push((Chapter::tip("The paper's circle", pts, 0.0, at), note));
+                circles.push((Chapter::tip("The paper's circle", pts, 0.0), note));
             }
         }
         add(&mut plan, &mut at, "The paper's circle", circles);

@@ -184,8 +184,7 @@ impl Recording {
             clutch: false,
             scale: 1.0,
             source: InputSource::None,
-            tour: false,
-            tour_chapter: None,
+            tour: None,
             device: DeviceSnapshot {
                 link: LinkState::Connected,
                 unit: None,

@@ -439,7 +439,7 @@ impl ConsoleApp {
         if ui.add(egui::Slider::new(&mut scale, 0.1..=2.0).text("Motion scale")).changed() {
             self.control.send(Intent::Scale(scale));
         }
-        let mut tour = s.tour;
+        let mut tour = s.tour.is_some();
         if ui.checkbox(&mut tour, "Demo tour").changed() {
             self.control.send(Intent::Tour(tour));
         }

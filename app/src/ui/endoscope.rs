@@ -173,7 +173,7 @@ impl EndoscopeRenderer {
             bind_group_layouts: &[Some(&layout)],
             immediate_size: 0,
         });
-        let pipeline = gpu::fullscreen_pipeline(device, &pl, &module, format, "video blit");
+        let pipeline = gpu::fullscreen_pipeline(device, &pl, &module, format, "video blit", &[]);
         let sampler = gpu::linear_sampler(device, "video blit");
         let params = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("video blit"),
@@ -299,7 +299,7 @@ impl EndoscopeRenderer {
         }
         let count = phantom.vessels.len().clamp(1, MAX_VESSELS);
         if !self.pipelines.iter().any(|(n, _)| *n == count) {
-            let p = gpu::fullscreen_pipeline_with(
+            let p = gpu::fullscreen_pipeline(
                 device,
                 &self.layout,
                 &self.module,

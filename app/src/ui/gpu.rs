@@ -97,22 +97,11 @@ pub fn linear_sampler(device: &wgpu::Device, label: &str) -> wgpu::Sampler {
 }
 
 /// A pipeline that draws one full-screen triangle (`vs_main` with no vertex
-/// buffer, `fs_main`) into a target of `format`, no depth, no blending.
+/// buffer, `fs_main`) into a target of `format`, no depth, no blending;
+/// `constants`: values for the fragment shader's pipeline-overridable
+/// constants.
 #[must_use]
 pub fn fullscreen_pipeline(
-    device: &wgpu::Device,
-    layout: &wgpu::PipelineLayout,
-    module: &wgpu::ShaderModule,
-    format: wgpu::TextureFormat,
-    label: &str,
-) -> wgpu::RenderPipeline {
-    fullscreen_pipeline_with(device, layout, module, format, label, &[])
-}
-
-/// [`fullscreen_pipeline`] with values for the fragment shader's
-/// pipeline-overridable constants.
-#[must_use]
-pub fn fullscreen_pipeline_with(
     device: &wgpu::Device,
     layout: &wgpu::PipelineLayout,
     module: &wgpu::ShaderModule,

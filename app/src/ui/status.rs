@@ -39,7 +39,7 @@ pub fn status_strip(ui: &mut egui::Ui, s: &Snapshot) {
         chip(ui, "SEGMENT", &s.segment.name().to_uppercase(), Color32::WHITE);
         let (dm, dc) = if s.deadman {
             ("HELD", GREEN)
-        } else if s.tour {
+        } else if s.tour.is_some() {
             ("TOUR", AMBER)
         } else {
             ("released", GREY)

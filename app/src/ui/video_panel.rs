@@ -532,7 +532,7 @@ impl VideoPanel {
         );
         let (dm, dc) = if s.deadman {
             ("DEADMAN HELD", GREEN)
-        } else if s.tour {
+        } else if s.tour.is_some() {
             ("DEMO TOUR", AMBER)
         } else {
             ("DEADMAN RELEASED", Color32::from_gray(190))
@@ -557,7 +557,7 @@ impl VideoPanel {
         if s.singular {
             warnings.push(("SINGULAR".into(), AMBER));
         }
-        if let Some(t) = s.tracking.filter(|t| t.state == TrackState::OutOfReach && s.mode == Mode::Tip) {
+        if let Some(t) = s.tracking.filter(|t| t.state == TrackState::OutOfReach) {
             warnings.push((format!("OUT OF REACH by {:.1} mm", t.lag_mm), AMBER));
         }
         let mut y = rect.top() + m + 34.0;
@@ -571,23 +571,20 @@ impl VideoPanel {
                 rect.right_bottom() + egui::vec2(-m, -m - 120.0),
                 egui::Align2::RIGHT_BOTTOM,
                 &format!("clot {d:.1} mm"),
-                if s.tour_chapter.is_some() { 20.0 } else { 16.0 },
+                if s.tour.is_some() { 20.0 } else { 16.0 },
                 WHITE,
             );
         }
-        // tip mode's tracking, when it is not on target (out of reach is a
-        // warning above), and the tour's chapter
+        // tip mode's tracking (out of reach is a warning above), and the
+        // tour's chapter
         let mut y = rect.top() + m + 28.0;
-        if let Some(t) = s
-            .tracking
-            .filter(|t| s.mode == Mode::Tip && !calibrating && t.state != TrackState::OutOfReach)
-        {
+        if let Some(t) = s.tracking.filter(|t| t.state != TrackState::OutOfReach) {
             let text = crate::ui::status::tracking_words(t);
             let color = crate::ui::status::tracking_color(t.state);
             hud_text(painter, egui::pos2(rect.left() + m, y), egui::Align2::LEFT_TOP, &text, 15.0, color);
             y += 22.0;
         }
-        if let Some(ch) = s.tour_chapter {
+        if let Some(ch) = s.tour {
             hud_text(
                 painter,
                 egui::pos2(rect.left() + m, y),

@@ -241,7 +241,7 @@ fn restart_the_sim_process(worker: usize, seeds: std::ops::Range<u64>) -> (f64, 
             // person would
             if let HomingState::Homing(v) = &s.homing
                 && let HomingStatus::Failed(why) = &v.status
-                && (why.to_lowercase().contains("link") || why.contains("watchdog expired"))
+                && (why.to_lowercase().contains("link") || why.contains("watchdog"))
                 && s.device.link == LinkState::Connected
             {
                 retries += 1;

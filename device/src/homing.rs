@@ -608,11 +608,17 @@ impl Homer {
             }
             Motion::Home { axis, deadline_us } => match result {
                 Some(res) if usize::from(res.axis) == *axis => {
+                    if res.outcome == home::ABORTED {
+                        // not a sensor's fault: the unit stopped its drives
+                        return self.fail(format!(
+                            "The unit stopped the {} translation's hall sweep before its end (its drives went off: a fault, an e-stop or its watchdog).",
+                            segment_name(*axis)
+                        ));
+                    }
                     if res.outcome != home::FOUND {
                         let why = match res.outcome {
                             home::FLAT => "the hall signal stayed flat",
                             home::AT_EDGE => "the peak lies beyond the sweep",
-                            home::ABORTED => "the sweep was stopped",
                             _ => "the readings form no peak",
                         };
                         return self.fail(format!(

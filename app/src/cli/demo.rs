@@ -29,7 +29,8 @@ pub struct DemoArgs {
     /// Run the control stack without a window and print loop statistics.
     #[arg(long)]
     headless: bool,
-    /// How long the scripted session runs once the unit is homed, seconds.
+    /// How long the session runs once the unit is homed, seconds (the
+    /// scripted stick: the first half in segment mode, the second in tip mode).
     #[arg(long, allow_negative_numbers = true, default_value_t = 10.0, value_parser = crate::limits::finite_in(0.001, MAX_SECONDS, " s (a day)"))]
     seconds: f64,
     /// Control rate, Hz.
@@ -39,6 +40,10 @@ pub struct DemoArgs {
     /// date, time and unit serial.
     #[arg(long, value_name = "FILE")]
     record: Option<PathBuf>,
+    /// Play the demo tour (as the window's demo mode does when nobody is at
+    /// the stick) instead of the scripted stick.
+    #[arg(long)]
+    tour: bool,
     /// Write over an existing recording file.
     #[arg(long)]
     overwrite: bool,
@@ -228,7 +233,7 @@ pub fn run(args: DemoArgs) -> ExitCode {
     };
     let cfg = ControlConfig {
         rate_hz: args.rate_hz,
-        tour_after_idle_us: None,
+        tour_after_idle_us: args.tour.then_some(0),
         ..ControlConfig::default()
     };
     let mut controller = Controller::new(device, cfg, demo);
@@ -276,8 +281,15 @@ pub fn run(args: DemoArgs) -> ExitCode {
         }
     };
     let stop = StopRequest::install();
-    let handle = realtime::spawn(controller, vec![Box::new(ScriptedStick { start })], start);
-    handle.send(Intent::SelectSegment(SegmentSel::Distal));
+    let operator: Vec<Box<dyn InputPoller>> = if args.tour {
+        Vec::new()
+    } else {
+        vec![Box::new(ScriptedStick { start })]
+    };
+    let handle = realtime::spawn(controller, operator, start);
+    if !args.tour {
+        handle.send(Intent::SelectSegment(SegmentSel::Distal));
+    }
     // every power-up is homed first: the session's seconds count from there
     let (homed, homing_s, mut stopped) = wait_for_homing(&handle, &stop, !in_process);
     // the session's page faults count from here: homing runs code only it runs
@@ -287,7 +299,10 @@ pub fn run(args: DemoArgs) -> ExitCode {
     if homed && !stopped {
         stopped = stop.sleep(total / 2);
         if !stopped {
-            handle.send(Intent::SetMode(Mode::Tip));
+            // the scripted operator goes on in tip mode (the tour chooses its own)
+            if !args.tour {
+                handle.send(Intent::SetMode(Mode::Tip));
+            }
             stopped = stop.sleep(total - total / 2);
         }
     }

@@ -202,6 +202,25 @@ impl TourPlan {
     }
 }
 
+/// The IK the check follows tip paths with: warm from the sample before and
+/// bounded, per joint, by what the supervisor's velocity limits allow over
+/// the time the tip takes from one sample to the next at
+/// [`TIP_SPEED_MM_S`]. Bounded, it never restarts elsewhere in the joint
+/// space: a path it follows is one the console's tip mode follows without
+/// a jump of the joints (an unbounded solve would accept a path that only a
+/// reconfiguration across the workspace reaches).
+fn following_solver(robot: &Robot) -> IkSolver {
+    let per_sample_s = SAMPLE_MM / TIP_SPEED_MM_S;
+    let v = dissector_device::supervisor::SupervisorConfig::default().max_velocity;
+    IkSolver::with_options(
+        robot,
+        dissector_core::ik::IkOptions {
+            max_step: Some(v.map(|x| x * per_sample_s)),
+            ..dissector_core::ik::IkOptions::from(robot.ik)
+        },
+    )
+}
+
 /// Checks a chapter against the wall and the IK, chained from `from`:
 /// its smallest clearance and the joints at its end, or why it fails.
 struct Checker<'a> {
@@ -277,8 +296,12 @@ fn segment_poses(robot: &Robot, a: f64) -> Vec<(Joints, SegmentSel)> {
         .joints
         .d_d_mm
         .clamp(robot.distal.pull_from_theta(a * robot.distal.theta_max_rad));
+    // each segment is translated too (segment mode's triggers): every
+    // motor moves in the first chapter
+    let qp = robot.joints.q_p_mm.clamp(4.0);
     let qd = robot.joints.q_d_mm.clamp(5.0);
     let p = |d_p_mm, phi_p_rad| Joints {
+        q_p_mm: qp,
         d_p_mm,
         phi_p_rad,
         ..straight
@@ -291,6 +314,7 @@ fn segment_poses(robot: &Robot, a: f64) -> Vec<(Joints, SegmentSel)> {
     };
     vec![
         (straight, Proximal),
+        (p(0.0, 0.0), Proximal),
         (p(dp, 0.0), Proximal),
         (p(dp, FRAC_PI_2), Proximal),
         (p(dp, PI), Proximal),
@@ -418,7 +442,7 @@ impl TourPlan {
         let checker = Checker {
             robot,
             phantom,
-            ik: IkSolver::new(robot),
+            ik: following_solver(robot),
         };
         let mut plan = TourPlan {
             chapters: Vec::new(),
@@ -542,23 +566,34 @@ impl TourPlan {
         };
         // scaled radii, and raised along the vessel (the tube advanced) where
         // the smaller radii need it to be reachable
+        // and, where the tube cannot turn a turn and a half without a jump
+        // (each rotation has ±180°), its first turn and a quarter, or turn
         let mut spirals = Vec::new();
-        for s in [1.0, 0.9, 0.8, 0.7, 0.6, 0.5] {
-            for dz in [0.0, 2.0, 4.0, 6.0, 8.0] {
-                let mut pts = vec![from_tip];
-                pts.extend(paths::spiral_points(120, s).into_iter().map(|p| p + Vector3::z() * dz));
-                let note = (s < 1.0 || dz > 0.0).then(|| {
-                    format!(
-                        "the spiral at {:.0} % of its radii ({:.1} to {:.1} mm), {dz} mm further along the vessel",
-                        s * 100.0,
-                        6.0 * s,
-                        16.0 * s
-                    )
-                });
-                spirals.push((Chapter::tip("The paper's spiral", pts, 0.0), note));
+        for (turns, n) in [(1.5, 120), (1.25, 100), (1.0, 80)] {
+            for s in [1.0, 0.9, 0.8, 0.7, 0.6, 0.5] {
+                for dz in [0.0, 2.0, 4.0, 6.0, 8.0] {
+                    let mut pts = vec![from_tip];
+                    pts.extend(paths::spiral_points(120, s).into_iter().take(n).map(|p| p + Vector3::z() * dz));
+                    let note = (turns < 1.5 || s < 1.0 || dz > 0.0).then(|| {
+                        format!(
+                            "{turns} turn(s) of the spiral (the paper's: 1.5) at {:.0} % of its radii ({:.1} to {:.1} mm), {dz} mm further along the vessel",
+                            s * 100.0,
+                            6.0 * s,
+                            16.0 * s
+                        )
+                    });
+                    spirals.push((Chapter::tip("The paper's spiral", pts, 0.0), note));
+                }
             }
         }
-        add(&mut plan, &mut at, "The paper's spiral", spirals);
+        if add(&mut plan, &mut at, "The paper's spiral", spirals).is_some() {
+            // the rotations back to their middle before the circle's turn
+            let unwind = Chapter::joints(
+                "Back to straight",
+                vec![(at, SegmentSel::Proximal), (straight, SegmentSel::Proximal)],
+            );
+            add(&mut plan, &mut at, "Back to straight", vec![(unwind, None)]);
+        }
         let last = match plan.chapters.last().map(Chapter::end_goal) {
             Some(Goal::Tip(p)) => p,
             Some(Goal::Joints(j, _)) => robot.forward(&j).tip_in_base(),
@@ -625,6 +660,43 @@ mod tests {
             plan.notes,
             plan.duration_s()
         );
+    }
+
+    #[test]
+    fn the_console_s_tip_follower_plays_the_tour_never_out_of_reach_and_clear_of_the_wall() {
+        use crate::control::contract::TrackState;
+        use crate::control::modes::TipFollower;
+        let robot = Robot::default();
+        let phantom = Phantom::default();
+        let plan = TourPlan::new(&robot, Some(&phantom));
+        // 1 kHz, the supervisor's velocity limits, the tube where it is asked
+        let v = dissector_device::supervisor::SupervisorConfig::default().max_velocity;
+        let mut tip = TipFollower::new(&robot, 1000.0, v);
+        let mut j = Joints::default();
+        let (mut ticks, mut catching_up, mut largest_lag, mut least_gap) = (0, 0, 0.0f64, f64::INFINITY);
+        for c in &plan.chapters {
+            for k in 0..(c.duration_s() * 1000.0) as usize {
+                match c.goal_at(k as f64 * 1e-3) {
+                    Goal::Tip(p) => {
+                        j = tip.solve(&robot, p, &j);
+                        let t = tip.tracking.expect("an outcome");
+                        assert_ne!(t.state, TrackState::OutOfReach, "{} at {k} ms", c.name);
+                        if t.state == TrackState::CatchingUp {
+                            catching_up += 1;
+                        }
+                        largest_lag = largest_lag.max(t.lag_mm);
+                    }
+                    Goal::Joints(g, _) => j = g,
+                }
+                ticks += 1;
+                if k % 20 == 0 {
+                    least_gap = least_gap.min(tube_clearance(&phantom, &robot, &j).expect("measured").gap_mm);
+                }
+            }
+        }
+        println!("{ticks} ticks: {catching_up} catching up, largest lag {largest_lag:.3} mm, least gap {least_gap:.2} mm");
+        assert!(least_gap >= CLEARANCE_MARGIN_MM, "{least_gap}");
+        assert!(largest_lag < 0.1, "the planned paths are followed closely: {largest_lag} mm");
     }
 
     #[test]

@@ -575,23 +575,30 @@ impl VideoPanel {
                 WHITE,
             );
         }
-        // tip mode's tracking (out of reach is a warning above), and the
-        // tour's chapter
-        let mut y = rect.top() + m + 28.0;
-        if let Some(t) = s.tracking.filter(|t| t.state != TrackState::OutOfReach) {
-            let text = crate::ui::status::tracking_words(t);
-            let color = crate::ui::status::tracking_color(t.state);
-            hud_text(painter, egui::pos2(rect.left() + m, y), egui::Align2::LEFT_TOP, &text, 15.0, color);
-            y += 22.0;
-        }
+        // bottom left, above the source line: the tour's chapter, and above
+        // it tip mode's tracking (out of reach is a warning above)
+        let mut y = rect.bottom() - m - 26.0;
         if let Some(ch) = s.tour {
             hud_text(
                 painter,
                 egui::pos2(rect.left() + m, y),
-                egui::Align2::LEFT_TOP,
+                egui::Align2::LEFT_BOTTOM,
                 &format!("TOUR · {ch}"),
                 16.0,
                 AMBER,
+            );
+            y -= 24.0;
+        }
+        if let Some(t) = s.tracking.filter(|t| t.state != TrackState::OutOfReach) {
+            let text = crate::ui::status::tracking_words(t);
+            let color = crate::ui::status::tracking_color(t.state);
+            hud_text(
+                painter,
+                egui::pos2(rect.left() + m, y),
+                egui::Align2::LEFT_BOTTOM,
+                &text,
+                15.0,
+                color,
             );
         }
         // the stick compass, bottom right: the thick arrow is where the stick

@@ -10,23 +10,14 @@
 // Image convention (the console's): the camera looks along the tip's z;
 // image up is the tip's x (the handle mark), image right the tip's y.
 
-// What the renderer knows of vessel k for this frame's camera at o. Every
-// term that depends on the camera alone (the same for every pixel) is
-// worked out once on the CPU, in f64 (app/src/ui/endoscope.rs): a pixel's
-// ray costs two dot products a vessel. Points are kept relative to the
-// camera, so f32 keeps its precision far from the base frame's origin.
 struct Vessel {
-    // xyz: ba = b - a (the axis, base frame, mm); w: l2 = |ba|^2
-    ba: vec4<f32>,
-    // xyz: oc = o - a; w: caoc = dot(ba, oc)
-    oc: vec4<f32>,
-    // x: l2 |oc|^2 - caoc^2 - r^2 l2 (the cylinder's constant term);
-    // y: |o - a|^2 - r^2, z: |o - b|^2 - r^2 (the end spheres'); w: r
-    k: vec4<f32>,
+    // xyz: axis start (base frame, mm); w: radius (mm)
+    a: vec4<f32>,
+    // xyz: axis end
+    b: vec4<f32>,
 };
 
 struct Uniforms {
-    // the camera's position in the base frame (the wall's mottling only)
     cam_origin: vec4<f32>,
     // the camera's axes in the base frame
     cam_x: vec4<f32>,
@@ -37,20 +28,15 @@ struct Uniforms {
     // x, y: image size in pixels; z: 1 = geometry output (tests); w: 1 when
     // the camera is in the lumen's free space (the same for every pixel)
     image: vec4<f32>,
-    // xyz: o - c (c the clot's centre); w: |o - c|^2 - r^2
+    // xyz: clot centre, w: clot radius (0: no clot)
     clot: vec4<f32>,
-    // x: 1 when there is a clot
-    flags: vec4<u32>,
+    // x: number of vessels
+    counts: vec4<u32>,
     vessels: array<Vessel, 8>,
 };
 
 // read-only storage rather than uniform: see app/src/endoscope.rs
 @group(0) @binding(0) var<storage, read> u: Uniforms;
-
-// How many vessels the phantom has: a pipeline constant (one pipeline per
-// phantom), so that the loops over vessels have a fixed count and a
-// software rasteriser unrolls them and keeps the intervals in registers.
-override VESSELS: u32 = 8u;
 
 @vertex
 fn vs_main(@builtin(vertex_index) i: u32) -> @builtin(position) vec4<f32> {
@@ -62,10 +48,11 @@ fn vs_main(@builtin(vertex_index) i: u32) -> @builtin(position) vec4<f32> {
 
 // Surface ids in the geometry output: 0 nothing, 1 + k vessel k's wall, 15 the clot.
 
-// The interval of the ray o + t d inside a sphere, from b = dot(o - c, d)
-// and c2 = |o - c|^2 - r^2; empty: x > y.
-fn sphere_interval(b: f32, c2: f32) -> vec2<f32> {
-    let h = b * b - c2;
+// The interval of the ray o + t d (d unit) inside a sphere; empty: x > y.
+fn sphere_interval(o: vec3<f32>, d: vec3<f32>, c: vec3<f32>, r: f32) -> vec2<f32> {
+    let oc = o - c;
+    let b = dot(oc, d);
+    let h = b * b - (dot(oc, oc) - r * r);
     if (h < 0.0) {
         return vec2<f32>(1.0, -1.0);
     }
@@ -73,22 +60,25 @@ fn sphere_interval(b: f32, c2: f32) -> vec2<f32> {
     return vec2<f32>(-b - s, -b + s);
 }
 
-// The interval of the ray (from the camera along unit d) inside vessel k (a
-// capsule: convex, so one interval, the union of its cylinder's and its two
-// end spheres').
-fn vessel_interval(k: u32, d: vec3<f32>) -> vec2<f32> {
+// The interval of the ray inside vessel k (a capsule: convex, so one
+// interval, the union of its cylinder's and its two end spheres').
+fn vessel_interval(k: u32, o: vec3<f32>, d: vec3<f32>) -> vec2<f32> {
     let v = u.vessels[k];
-    let l2 = v.ba.w;
-    let caoc = v.oc.w;
-    let ocd = dot(v.oc.xyz, d);
-    let card = dot(v.ba.xyz, d);
+    let a = v.a.xyz;
+    let r = v.a.w;
+    let ba = v.b.xyz - a;
+    let l2 = dot(ba, ba);
+    let oc = o - a;
+    let card = dot(ba, d);
+    let caoc = dot(ba, oc);
     var lo = 1e9;
     var hi = -1e9;
     // the cylinder between the two end planes
     let qa = l2 - card * card;
-    let qb = l2 * ocd - caoc * card;
+    let qb = l2 * dot(oc, d) - caoc * card;
+    let qc = l2 * dot(oc, oc) - caoc * caoc - r * r * l2;
     if (qa > 1e-6 * l2) {
-        let h = qb * qb - qa * v.k.x;
+        let h = qb * qb - qa * qc;
         if (h >= 0.0) {
             let s = sqrt(h);
             var c0 = (-qb - s) / qa;
@@ -110,13 +100,12 @@ fn vessel_interval(k: u32, d: vec3<f32>) -> vec2<f32> {
             }
         }
     }
-    // the end spheres: o - b = oc - ba
-    let sa = sphere_interval(ocd, v.k.y);
+    let sa = sphere_interval(o, d, a, r);
     if (sa.x <= sa.y) {
         lo = min(lo, sa.x);
         hi = max(hi, sa.y);
     }
-    let sb = sphere_interval(ocd - card, v.k.z);
+    let sb = sphere_interval(o, d, v.b.xyz, r);
     if (sb.x <= sb.y) {
         lo = min(lo, sb.x);
         hi = max(hi, sb.y);
@@ -124,19 +113,19 @@ fn vessel_interval(k: u32, d: vec3<f32>) -> vec2<f32> {
     return vec2<f32>(lo, hi);
 }
 
-// Where the ray from the camera (inside the lumen) first leaves it: the end
-// of the run of overlapping vessel intervals that starts at t = 0, and the
-// vessel whose wall that is. Exact, no march.
-fn lumen_exit(d: vec3<f32>) -> vec2<f32> {
+// Where the ray from o (inside the lumen) first leaves it: the end of the
+// run of overlapping vessel intervals that starts at t = 0, and the vessel
+// whose wall that is. Exact, no march.
+fn lumen_exit(o: vec3<f32>, d: vec3<f32>) -> vec2<f32> {
     var iv: array<vec2<f32>, 8>;
-    for (var k = 0u; k < VESSELS; k++) {
-        iv[k] = vessel_interval(k, d);
+    for (var k = 0u; k < u.counts.x; k++) {
+        iv[k] = vessel_interval(k, o, d);
     }
     var t = 0.0;
     var wall_of = 0u;
-    for (var round = 0u; round <= VESSELS; round++) {
+    for (var round = 0u; round < 9u; round++) {
         var best = t;
-        for (var k = 0u; k < VESSELS; k++) {
+        for (var k = 0u; k < u.counts.x; k++) {
             if (iv[k].x <= t + 1e-4 && iv[k].y > best) {
                 best = iv[k].y;
                 wall_of = k;
@@ -150,14 +139,12 @@ fn lumen_exit(d: vec3<f32>) -> vec2<f32> {
     return vec2<f32>(t, f32(wall_of));
 }
 
-// The inward normal at the point p - o = rel of vessel k's wall: towards
-// the closest point of its axis.
-fn wall_normal(k: u32, rel: vec3<f32>) -> vec3<f32> {
+// The closest point of vessel k's axis to p.
+fn axis_point(k: u32, p: vec3<f32>) -> vec3<f32> {
     let v = u.vessels[k];
-    // p - a
-    let pa = rel + v.oc.xyz;
-    let t = clamp(dot(pa, v.ba.xyz) / v.ba.w, 0.0, 1.0);
-    return normalize(v.ba.xyz * t - pa);
+    let ab = v.b.xyz - v.a.xyz;
+    let t = clamp(dot(p - v.a.xyz, ab) / dot(ab, ab), 0.0, 1.0);
+    return v.a.xyz + ab * t;
 }
 
 fn gamma(c: vec3<f32>) -> vec3<f32> {
@@ -176,6 +163,7 @@ fn fs_main(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
     let dir = normalize(
         u.cam_z.xyz + u.cam_y.xyz * (ndc.x * tan_half * u.optics.y) + u.cam_x.xyz * (ndc.y * tan_half),
     );
+    let o = u.cam_origin.xyz;
     let geometry = u.image.z > 0.5;
 
     if (u.image.w < 0.5) {
@@ -186,11 +174,11 @@ fn fs_main(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
         return vec4<f32>(gamma(vec3<f32>(0.30, 0.03, 0.03)), 1.0);
     }
 
-    let exit = lumen_exit(dir);
+    let exit = lumen_exit(o, dir);
     var t = exit.x;
     var id = u32(exit.y) + 1u;
-    if (u.flags.x == 1u) {
-        let ci = sphere_interval(dot(u.clot.xyz, dir), u.clot.w);
+    if (u.clot.w > 0.0) {
+        let ci = sphere_interval(o, dir, u.clot.xyz, u.clot.w);
         if (ci.x <= ci.y && ci.x > 0.0 && ci.x < t) {
             t = ci.x;
             id = 15u;
@@ -203,8 +191,7 @@ fn fs_main(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
         }
         return vec4<f32>(0.0, 0.0, 0.0, 1.0);
     }
-    // the point met, relative to the camera
-    let rel = dir * t;
+    let p = o + dir * t;
     if (geometry) {
         // r: surface id / 255; g, b: distance in 0.01 mm, high and low byte
         let d = u32(clamp(t * 100.0, 0.0, 65535.0));
@@ -214,10 +201,9 @@ fn fs_main(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
     // the normal, into the lumen: towards the vessel's axis, or out of the clot
     var n: vec3<f32>;
     if (id == 15u) {
-        // p - c = (p - o) + (o - c)
-        n = normalize(rel + u.clot.xyz);
+        n = normalize(p - u.clot.xyz);
     } else {
-        n = wall_normal(id - 1u, rel);
+        n = normalize(axis_point(id - 1u, p) - p);
     }
     let lambert = max(dot(n, -dir), 0.0);
     let falloff = u.optics.z;
@@ -230,7 +216,6 @@ fn fs_main(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
     } else {
         // intima: red, with a faint mottling so that motion is visible
         // (faded with distance, where it would only alias)
-        let p = u.cam_origin.xyz + rel;
         let m = sin(p.x * 0.9 + 2.0 * sin(p.y * 0.5)) * sin(p.z * 0.7 + p.y * 0.3);
         let fade = 1.0 / (1.0 + t / 15.0);
         albedo = vec3<f32>(0.78, 0.20, 0.17) * (1.0 + 0.12 * m * fade);

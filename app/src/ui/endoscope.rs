@@ -12,35 +12,11 @@ pub const ENDOSCOPE_WGSL: &str = include_str!("../../../shaders/endoscope.wgsl")
 pub const VIDEO_BLIT_WGSL: &str = include_str!("../../../shaders/video_blit.wgsl");
 pub const FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
 
-/// A vessel as seen from this frame's camera: the terms of its ray
-/// intersection that are the same for every pixel (see the shader's
-/// `Vessel`), worked out here in f64.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable)]
 struct GpuVessel {
-    ba: [f32; 4],
-    oc: [f32; 4],
-    k: [f32; 4],
-}
-
-impl GpuVessel {
-    fn seen_from(camera: &Vector3<f64>, v: &dissector_core::phantom::Vessel) -> Self {
-        let a = v.from_in_base.coords;
-        let ba = v.to_in_base.coords - a;
-        let oc = camera - a;
-        let ob = camera - v.to_in_base.coords;
-        let (l2, caoc, r2) = (ba.norm_squared(), ba.dot(&oc), v.radius_mm * v.radius_mm);
-        Self {
-            ba: v4(&ba, l2),
-            oc: v4(&oc, caoc),
-            k: [
-                (l2 * oc.norm_squared() - caoc * caoc - r2 * l2) as f32,
-                (oc.norm_squared() - r2) as f32,
-                (ob.norm_squared() - r2) as f32,
-                v.radius_mm as f32,
-            ],
-        }
-    }
+    a: [f32; 4],
+    b: [f32; 4],
 }
 
 #[repr(C)]
@@ -53,7 +29,7 @@ struct Uniforms {
     optics: [f32; 4],
     image: [f32; 4],
     clot: [f32; 4],
-    flags: [u32; 4],
+    counts: [u32; 4],
     vessels: [GpuVessel; MAX_VESSELS],
 }
 
@@ -68,11 +44,7 @@ pub enum Output {
 }
 
 pub struct EndoscopeRenderer {
-    module: wgpu::ShaderModule,
-    layout: wgpu::PipelineLayout,
-    /// One pipeline for each vessel count drawn so far (the shader's
-    /// `VESSELS` constant): in practice one, the phantom's.
-    pipelines: Vec<(usize, wgpu::RenderPipeline)>,
+    pipeline: wgpu::RenderPipeline,
     uniforms: wgpu::Buffer,
     bind_group: wgpu::BindGroup,
     /// Two images, drawn in turn: the one the screen may still be showing
@@ -130,10 +102,9 @@ impl EndoscopeRenderer {
             bind_group_layouts: &[Some(&bgl)],
             immediate_size: 0,
         });
+        let pipeline = gpu::fullscreen_pipeline(device, &layout, &module, FORMAT, "endoscope");
         Self {
-            module,
-            layout,
-            pipelines: Vec::new(),
+            pipeline,
             uniforms,
             bind_group,
             targets: Vec::new(),
@@ -173,7 +144,7 @@ impl EndoscopeRenderer {
             bind_group_layouts: &[Some(&layout)],
             immediate_size: 0,
         });
-        let pipeline = gpu::fullscreen_pipeline(device, &pl, &module, format, "video blit", &[]);
+        let pipeline = gpu::fullscreen_pipeline(device, &pl, &module, format, "video blit");
         let sampler = gpu::linear_sampler(device, "video blit");
         let params = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("video blit"),
@@ -279,7 +250,6 @@ impl EndoscopeRenderer {
     #[allow(clippy::too_many_arguments)]
     pub fn encode(
         &mut self,
-        device: &wgpu::Device,
         queue: &wgpu::Queue,
         encoder: &mut wgpu::CommandEncoder,
         phantom: &Phantom,
@@ -292,26 +262,13 @@ impl EndoscopeRenderer {
         self.current = which;
         let size = (tex.width(), tex.height());
         let r = base_from_camera.rotation;
-        let camera = base_from_camera.translation.vector;
         let mut vessels = [GpuVessel::zeroed(); MAX_VESSELS];
         for (g, v) in vessels.iter_mut().zip(&phantom.vessels) {
-            *g = GpuVessel::seen_from(&camera, v);
+            *g = GpuVessel {
+                a: v4(&v.from_in_base.coords, v.radius_mm),
+                b: v4(&v.to_in_base.coords, 0.0),
+            };
         }
-        let count = phantom.vessels.len().clamp(1, MAX_VESSELS);
-        if !self.pipelines.iter().any(|(n, _)| *n == count) {
-            let p = gpu::fullscreen_pipeline(
-                device,
-                &self.layout,
-                &self.module,
-                FORMAT,
-                "endoscope",
-                &[("VESSELS", count as f64)],
-            );
-            self.pipelines.push((count, p));
-        }
-        let Some((_, pipeline)) = self.pipelines.iter().find(|(n, _)| *n == count) else {
-            return;
-        };
         let u = Uniforms {
             cam_origin: v4(&base_from_camera.translation.vector, 1.0),
             cam_x: v4(&(r * Vector3::x()), 0.0),
@@ -333,11 +290,8 @@ impl EndoscopeRenderer {
                     0.0
                 },
             ],
-            clot: phantom.clot.map_or([0.0; 4], |c| {
-                let oc = camera - c.center_in_base.coords;
-                v4(&oc, oc.norm_squared() - c.radius_mm * c.radius_mm)
-            }),
-            flags: [u32::from(phantom.clot.is_some()), 0, 0, 0],
+            clot: phantom.clot.map_or([0.0; 4], |c| v4(&c.center_in_base.coords, c.radius_mm)),
+            counts: [phantom.vessels.len().min(MAX_VESSELS) as u32, 0, 0, 0],
             vessels,
         };
         queue.write_buffer(&self.uniforms, 0, bytemuck::bytes_of(&u));
@@ -357,7 +311,7 @@ impl EndoscopeRenderer {
             occlusion_query_set: None,
             multiview_mask: None,
         });
-        pass.set_pipeline(pipeline);
+        pass.set_pipeline(&self.pipeline);
         pass.set_bind_group(0, &self.bind_group, &[]);
         pass.draw(0..3, 0..1);
     }
@@ -376,7 +330,7 @@ impl EndoscopeRenderer {
         self.ensure_target(device, settings);
         let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("endoscope") });
         let next = (self.current + 1) % 2;
-        self.encode(device, queue, &mut enc, phantom, base_from_camera, settings, output, next);
+        self.encode(queue, &mut enc, phantom, base_from_camera, settings, output, next);
         queue.submit([enc.finish()]);
     }
 

@@ -97,9 +97,7 @@ pub fn linear_sampler(device: &wgpu::Device, label: &str) -> wgpu::Sampler {
 }
 
 /// A pipeline that draws one full-screen triangle (`vs_main` with no vertex
-/// buffer, `fs_main`) into a target of `format`, no depth, no blending;
-/// `constants`: values for the fragment shader's pipeline-overridable
-/// constants.
+/// buffer, `fs_main`) into a target of `format`, no depth, no blending.
 #[must_use]
 pub fn fullscreen_pipeline(
     device: &wgpu::Device,
@@ -107,7 +105,6 @@ pub fn fullscreen_pipeline(
     module: &wgpu::ShaderModule,
     format: wgpu::TextureFormat,
     label: &str,
-    constants: &[(&str, f64)],
 ) -> wgpu::RenderPipeline {
     device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
         label: Some(label),
@@ -129,10 +126,7 @@ pub fn fullscreen_pipeline(
                 blend: None,
                 write_mask: wgpu::ColorWrites::ALL,
             })],
-            compilation_options: wgpu::PipelineCompilationOptions {
-                constants,
-                ..Default::default()
-            },
+            compilation_options: wgpu::PipelineCompilationOptions::default(),
         }),
         multiview_mask: None,
         cache: None,

@@ -37,7 +37,7 @@ pub(crate) struct SimCallback {
 impl egui_wgpu::CallbackTrait for SimCallback {
     fn prepare(
         &self,
-        device: &wgpu::Device,
+        _device: &wgpu::Device,
         queue: &wgpu::Queue,
         _sd: &egui_wgpu::ScreenDescriptor,
         encoder: &mut wgpu::CommandEncoder,
@@ -47,8 +47,8 @@ impl egui_wgpu::CallbackTrait for SimCallback {
             if let Some((phantom, pose, settings, which)) = &self.draw {
                 // the frame budget may have chosen another size: new
                 // images, drawn now (a size changes only with a draw)
-                r.ensure_target(device, settings);
-                r.encode(device, queue, encoder, phantom, pose, settings, Output::Image, *which);
+                r.ensure_target(_device, settings);
+                r.encode(queue, encoder, phantom, pose, settings, Output::Image, *which);
             }
             r.place(queue, &self.placement);
         }

@@ -25,3 +25,5 @@ pub mod tour_plan;
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tour_tests;

@@ -298,8 +298,9 @@ fn restart_the_sim_process(worker: usize, seeds: std::ops::Range<u64>) -> (f64, 
         );
         assert!(
             run_until(&mut console, 90_000, &|s| s.homing.homed()),
-            "seed {seed}: homed again: {:?}",
-            console.snapshot(now()).log
+            "worker {w}, seed {seed}: homed again: {:?} {:?}",
+            console.snapshot(now()).homing,
+            console.snapshot(now()).log.iter().rev().take(8).collect::<Vec<_>>()
         );
         assert_ne!(console.snapshot(now()).homing, before, "seed {seed}: another power-up");
         console.handle(now(), Intent::Enable);
@@ -344,9 +345,13 @@ fn the_sim_process_killed_and_started_again_a_hundred_times_is_homed_again_each_
             std::thread::spawn(move || restart_the_sim_process(w, first..first + 25))
         })
         .collect();
+    // every worker joined before any verdict: a worker that failed has
+    // killed its sim process on the way out, and the others finish theirs
+    // (a panic here would end the process with their sims still running)
+    let results: Vec<_> = workers.into_iter().map(std::thread::JoinHandle::join).collect();
     let (mut mm, mut deg) = (0.0f64, 0.0f64);
-    for w in workers {
-        let (a, b) = w.join().expect("a worker passed");
+    for (w, r) in results.into_iter().enumerate() {
+        let (a, b) = r.unwrap_or_else(|_| panic!("worker {w} failed (its reason above)"));
         mm = mm.max(a);
         deg = deg.max(b);
     }

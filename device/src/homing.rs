@@ -54,6 +54,10 @@ pub struct HomingConfig {
     pub proximal_search_mm: f64,
     pub distal_search_out_mm: f64,
     pub distal_search_in_mm: f64,
+    /// Each search first moves this far the other way (a plain move): a
+    /// Home sweep stopped half-way (a fault, the watchdog) leaves the axis
+    /// up to `sweep_half_mm` past its bump, and a Retry searches from there.
+    pub lead_in_mm: f64,
     /// The magnet's angle at the hall peak within this of the calibration's, mm.
     pub hall_drift_mm: f64,
     /// The joints through the new reference within their ranges plus these.
@@ -75,6 +79,7 @@ impl Default for HomingConfig {
             // 5 mm of nesting, and up to 3 mm more once the proximal is
             // straightened (its backbone lengthens by θ_p · d_o)
             distal_search_in_mm: 9.0,
+            lead_in_mm: 1.2,
             hall_drift_mm: 0.05,
             range_margin_mm: 0.5,
             range_margin_deg: 5.0,
@@ -230,6 +235,16 @@ enum Motion {
     Measure {
         need: usize,
         got: Vec<Reading>,
+    },
+    /// A search's lead-in: a plain move back over the stretch just behind
+    /// where the search starts (an axis a stopped sweep left just past its
+    /// bump would otherwise search away from it), then the search towards
+    /// `search_to`.
+    LeadIn {
+        axis: usize,
+        search_to: [f64; 6],
+        deadline_us: u64,
+        settled_since: Option<u64>,
     },
     /// Towards the targets, watching lead `axis`' hall for the bump.
     Search {
@@ -572,6 +587,24 @@ impl Homer {
                 got.push(r);
                 got.len() >= *need
             }
+            Motion::LeadIn {
+                axis,
+                search_to,
+                deadline_us,
+                settled_since,
+            } => match crate::calibration::settled(now_us, &r.motor, &self.targets, HOLD_TOL_COUNTS, *deadline_us, settled_since) {
+                Ok(true) => {
+                    self.targets = *search_to;
+                    self.motion = Motion::Search {
+                        axis: *axis,
+                        deadline_us: now_us + self.cfg.move_timeout_us,
+                        background: Vec::new(),
+                    };
+                    return;
+                }
+                Ok(false) => false,
+                Err(why) => return self.fail(why),
+            },
             Motion::Search {
                 axis,
                 deadline_us,
@@ -835,15 +868,24 @@ impl Homer {
             self.cfg.proximal_search_mm
         );
         self.expect = "Keep hands off the unit.".into();
+        let mut search_to = self.targets;
         for (axis, m) in LEAD.into_iter().enumerate() {
             let per_mm = self.lead_counts_per_mm(axis);
-            self.targets[m] = self.motor_for(m, r, -self.cfg.proximal_search_mm * per_mm);
+            self.targets[m] = self.motor_for(m, r, self.cfg.lead_in_mm * per_mm);
+            search_to[m] = self.motor_for(m, r, -self.cfg.proximal_search_mm * per_mm);
             self.speed_cps[m] = self.speed_for(m, self.cfg.search_speed_mm_s * per_mm);
         }
-        self.motion = Motion::Search {
-            axis: 0,
+        self.lead_in(now_us, 0, search_to);
+    }
+
+    /// The lead-in to a search (the targets set to its end), then the
+    /// search to `search_to`.
+    fn lead_in(&mut self, now_us: u64, axis: usize, search_to: [f64; 6]) {
+        self.motion = Motion::LeadIn {
+            axis,
+            search_to,
             deadline_us: now_us + self.cfg.move_timeout_us,
-            background: Vec::new(),
+            settled_since: None,
         };
     }
 
@@ -861,13 +903,12 @@ impl Homer {
             if self.distal_way < 0.0 { "retracting" } else { "advancing" }
         );
         self.expect = "Keep hands off the unit.".into();
-        self.targets[LEAD[1]] = self.motor_for(LEAD[1], r, self.distal_way * mm * self.lead_counts_per_mm(1));
-        self.speed_cps[LEAD[1]] = self.speed_for(LEAD[1], self.cfg.search_speed_mm_s * self.lead_counts_per_mm(1));
-        self.motion = Motion::Search {
-            axis: 1,
-            deadline_us: now_us + self.cfg.move_timeout_us,
-            background: Vec::new(),
-        };
+        let per_mm = self.lead_counts_per_mm(1);
+        let mut search_to = self.targets;
+        search_to[LEAD[1]] = self.motor_for(LEAD[1], r, self.distal_way * mm * per_mm);
+        self.targets[LEAD[1]] = self.motor_for(LEAD[1], r, -self.distal_way * self.cfg.lead_in_mm * per_mm);
+        self.speed_cps[LEAD[1]] = self.speed_for(LEAD[1], self.cfg.search_speed_mm_s * per_mm);
+        self.lead_in(now_us, 1, search_to);
     }
 
     /// The translation steps' phases: 0 the search met the bump → to the

@@ -176,3 +176,70 @@ fn a_hall_sensor_moved_since_calibration_fails_with_its_drift() {
         "{why}"
     );
 }
+
+/// A Home sweep stopped half-way (here the console stalls for 150 ms and
+/// the unit's watchdog stops the drives) leaves the translation past its
+/// hall bump; the operator's Retry searches from there and must still find
+/// it (each search first moves back a little over the stretch behind it).
+#[test]
+fn a_retry_after_a_sweep_stopped_past_the_bump_finds_the_origin() {
+    for lead_in_mm in [HomingConfig::default().lead_in_mm, 0.0] {
+        let unit = SimUnit::powered_on(SimConfig::default(), 11, PowerOn::Random);
+        let calibration = calibration_of(&unit);
+        let mut run = Run::new(unit, calibration);
+        run.homer = Homer::new(
+            HomingConfig {
+                lead_in_mm,
+                ..HomingConfig::default()
+            },
+            Robot::default(),
+            run.calibration.clone(),
+            "cal.toml".into(),
+            run.unit().boot_id(),
+        );
+        run.homer.act(Action::Start);
+        // until the proximal sweep has carried the translation past its origin
+        let mut past = false;
+        for _ in 0..120_000 {
+            run.now_us += 1000;
+            run.homer.tick(run.now_us, &mut run.dev);
+            if let Some(a) = simulated_answer(&run.homer, run.unit()) {
+                run.homer.act(a);
+            }
+            let v = run.homer.view();
+            if v.doing.starts_with("Sweeping the proximal") && run.unit().true_joints().q_p_mm < -0.3 {
+                past = true;
+                break;
+            }
+            assert!(!matches!(v.status, HomingStatus::Failed(_) | HomingStatus::Done(_)), "{v:?}");
+        }
+        assert!(past, "the sweep went past the origin");
+        // the console stalls: the unit's watchdog stops the sweep
+        run.now_us += 150_000;
+        for _ in 0..50 {
+            run.now_us += 1000;
+            run.homer.tick(run.now_us, &mut run.dev);
+        }
+        let HomingStatus::Failed(why) = run.homer.status().clone() else {
+            panic!("stopped: {:?}", run.homer.view())
+        };
+        assert!(why.starts_with("The unit stopped"), "{why}");
+        let q_p = run.unit().true_joints().q_p_mm;
+        assert!(q_p < -0.3, "left past the origin: {q_p} mm");
+        run.homer.act(Action::Retry);
+        let (status, _) = run.run();
+        if lead_in_mm > 0.0 {
+            let HomingStatus::Done(reference) = status else {
+                panic!("after the retry: {status:?}")
+            };
+            let (tr, _, _) = run.errors(&reference);
+            assert!(tr[0].abs() < 0.01 && tr[1].abs() < 0.01, "{tr:?}");
+        } else {
+            // without the lead-in the search runs away from the bump
+            let HomingStatus::Failed(why) = status else {
+                panic!("without a lead-in: {status:?}")
+            };
+            assert!(why.starts_with("No hall signal along the whole search"), "{why}");
+        }
+    }
+}

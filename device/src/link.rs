@@ -85,6 +85,12 @@ impl Transport for SimTransport {
 pub struct SerialTransport {
     port: serialport::TTYPort,
     path: String,
+    /// The rest of a frame the line's buffer took only part of: written
+    /// before anything else, so that the line carries whole frames only.
+    rest: Vec<u8>,
+    /// Frames dropped whole because the line was still busy with the one
+    /// before (a line slower than the commands: the latest target wins).
+    pub dropped_frames: u64,
 }
 
 impl SerialTransport {
@@ -114,19 +120,54 @@ impl SerialTransport {
             what: format!("serial port {path}"),
             source: std::io::Error::other(e.to_string()),
         })?;
-        Ok(Self { port, path })
+        Ok(Self {
+            port,
+            path,
+            rest: Vec::new(),
+            dropped_frames: 0,
+        })
+    }
+
+    /// Writes what the line's buffer takes of `bytes` now (how much, in
+    /// bytes); the rest is kept.
+    fn write_some(&mut self, bytes: &[u8]) -> Result<usize, LinkError> {
+        let mut done = 0;
+        while done < bytes.len() {
+            match self.port.write(&bytes[done..]) {
+                Ok(0) => break,
+                Ok(n) => done += n,
+                Err(e) if e.kind() == ErrorKind::Interrupted => {}
+                // The line's buffer is full (a slow line, or nobody reading)
+                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => break,
+                Err(e) => return Err(e.into()),
+            }
+        }
+        self.rest = bytes[done..].to_vec();
+        Ok(done)
     }
 }
 
 impl Transport for SerialTransport {
+    /// A frame goes out whole or not at all: a frame cut by a full buffer
+    /// would run into the next and spoil both. While the line still carries
+    /// the rest of the frame before, a new one is dropped (each target is
+    /// absolute: the next tick's replaces it), as on a wire; the link
+    /// watchdog tells the rest.
     fn send(&mut self, bytes: &[u8]) -> Result<(), LinkError> {
-        match self.port.write_all(bytes) {
-            Ok(()) => Ok(()),
-            // The line's buffer is full (nobody reading): the frame is lost,
-            // as on a wire; the link watchdog tells the rest.
-            Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => Ok(()),
-            Err(e) => Err(e.into()),
+        if !self.rest.is_empty() {
+            let rest = std::mem::take(&mut self.rest);
+            self.write_some(&rest)?;
+            if !self.rest.is_empty() {
+                self.dropped_frames += 1;
+                return Ok(());
+            }
         }
+        if self.write_some(bytes)? == 0 {
+            // nothing of it went out: nothing cut, nothing kept
+            self.rest.clear();
+            self.dropped_frames += 1;
+        }
+        Ok(())
     }
     fn recv(&mut self, _now_us: u64, buf: &mut Vec<u8>) -> Result<(), LinkError> {
         read_available(&mut self.port, buf)
@@ -425,6 +466,20 @@ pub struct LinkTiming {
     pub timeout_us: u64,
     /// Hello resent this often while connecting.
     pub hello_period_us: u64,
+    /// Pacing on a slow line: while a command sent longer ago than this is
+    /// not yet taken by the unit (its telemetry's `last_seq`), or
+    /// `max_in_flight` commands are not, the line is backed up, and targets
+    /// and heartbeats wait for the unit to take what is on the way (or go
+    /// out once this often: 20 ms, enough for the unit's watchdog, and
+    /// frames lost on the way never hold the link). A line slower than the
+    /// console's ticks then carries fresh targets, not a queue of stale ones
+    /// (at 115 200 baud a second of 1 kHz targets would queue four seconds
+    /// of motion); a real unit's line takes each command within a few
+    /// milliseconds and is never paced.
+    pub command_lag_us: u64,
+    /// At most this many commands on the way (6: a 1 kHz console has 2 to
+    /// 5 on a USB line, with telemetry every 2 ms).
+    pub max_in_flight: usize,
 }
 
 impl Default for LinkTiming {
@@ -432,6 +487,8 @@ impl Default for LinkTiming {
         Self {
             timeout_us: 100_000,
             hello_period_us: 50_000,
+            command_lag_us: 20_000,
+            max_in_flight: 6,
         }
     }
 }
@@ -472,6 +529,17 @@ pub struct Link<T = Box<dyn Transport>> {
     nonce: u64,
     /// The session the unit opened for it (0: none yet).
     session: u32,
+    /// Commands of this session not yet taken by the unit: (seq, sent at).
+    unacked: VecDeque<(u16, u64)>,
+    /// When the last paced command (a target or heartbeat) went out.
+    last_paced_us: Option<u64>,
+    /// Targets and heartbeats held back on a backed-up line.
+    pub held_commands: u64,
+}
+
+/// `a` is `b` or later, in the wrapping order of sequence numbers.
+fn seq_at_or_after(a: u16, b: u16) -> bool {
+    a.wrapping_sub(b) < 0x8000
 }
 
 impl<T: Transport> Link<T> {
@@ -503,6 +571,9 @@ impl<T: Transport> Link<T> {
             rng,
             nonce,
             session: 0,
+            unacked: VecDeque::new(),
+            last_paced_us: None,
+            held_commands: 0,
         }
     }
 
@@ -545,11 +616,57 @@ impl<T: Transport> Link<T> {
     ///
     /// # Errors
     /// [`LinkError`] from the transport.
-    pub(crate) fn send(&mut self, cmd: &Command) -> Result<u16, LinkError> {
+    pub(crate) fn send(&mut self, now_us: u64, cmd: &Command) -> Result<u16, LinkError> {
         self.tx_seq = self.tx_seq.wrapping_add(1);
         let session = if matches!(cmd, Command::Hello { .. }) { 0 } else { self.session };
         self.transport.send(&protocol::encode_command(self.tx_seq, session, cmd))?;
+        if session != 0 {
+            if self.unacked.len() >= 1024 {
+                self.unacked.pop_front();
+            }
+            self.unacked.push_back((self.tx_seq, now_us));
+        }
         Ok(self.tx_seq)
+    }
+
+    /// True while the unit has not taken a command sent longer ago than
+    /// [`LinkTiming::command_lag_us`], or [`LinkTiming::max_in_flight`]
+    /// commands: the line is slower than the commands.
+    #[must_use]
+    pub fn backed_up(&self, now_us: u64) -> bool {
+        self.unacked.len() >= self.timing.max_in_flight
+            || self
+                .unacked
+                .front()
+                .is_some_and(|&(_, sent)| now_us.saturating_sub(sent) > self.timing.command_lag_us)
+    }
+
+    /// Sends a target or a heartbeat, paced on a backed-up line (at most one
+    /// every [`LinkTiming::command_lag_us`]: enough for the unit's watchdog,
+    /// and it finds out when the line has drained); `None` when held back.
+    /// Commands that change the unit's state (enable, disable, e-stop,
+    /// reset, home) are never held: they go through [`Link::send`].
+    ///
+    /// # Errors
+    /// [`LinkError`] from the transport.
+    pub(crate) fn send_paced(&mut self, now_us: u64, cmd: &Command) -> Result<Option<u16>, LinkError> {
+        if self.backed_up(now_us)
+            && self
+                .last_paced_us
+                .is_some_and(|t| now_us.saturating_sub(t) < self.timing.command_lag_us)
+        {
+            self.held_commands += 1;
+            return Ok(None);
+        }
+        self.last_paced_us = Some(now_us);
+        self.send(now_us, cmd).map(Some)
+    }
+
+    /// The unit took every command up to `seq` (or refused it: answered).
+    fn taken(&mut self, seq: u16) {
+        while self.unacked.front().is_some_and(|&(s, _)| seq_at_or_after(seq, s)) {
+            self.unacked.pop_front();
+        }
     }
 
     /// Reads and decodes what arrived, runs the handshake and the link
@@ -599,6 +716,7 @@ impl<T: Transport> Link<T> {
                         };
                         if self.state != LinkState::Connected || frame.session != self.session {
                             self.session = frame.session;
+                            self.unacked.clear();
                             self.state = LinkState::Connected;
                             events.push(LinkEvent::Connected(info.clone()));
                         }
@@ -613,11 +731,17 @@ impl<T: Transport> Link<T> {
                     match frame.message {
                         Report::HelloReply { .. } => {}
                         Report::Telemetry(t) => {
+                            if t.last_seq != 0 {
+                                self.taken(t.last_seq);
+                            }
                             if self.state == LinkState::Connected {
                                 events.push(LinkEvent::Telemetry(Box::new(t)));
                             }
                         }
-                        Report::Nack { seq, reason } => events.push(LinkEvent::Nack { seq, reason }),
+                        Report::Nack { seq, reason } => {
+                            self.taken(seq);
+                            events.push(LinkEvent::Nack { seq, reason });
+                        }
                         Report::HomeResult {
                             axis,
                             outcome,
@@ -651,7 +775,7 @@ impl<T: Transport> Link<T> {
                 .is_none_or(|t| now_us.saturating_sub(t) >= self.timing.hello_period_us)
         {
             self.last_hello_us = Some(now_us);
-            self.send(&Command::Hello { nonce: self.nonce })?;
+            self.send(now_us, &Command::Hello { nonce: self.nonce })?;
         }
         read?;
         Ok(events)

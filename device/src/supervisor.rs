@@ -251,7 +251,7 @@ impl<T: Transport> Device<T> {
             self.faults.push(Fault::EStop);
         }
         // straight to the wire, not at the next tick
-        let _ = self.link.send(&Command::EStop);
+        let _ = self.link.send(self.last_tick_us.unwrap_or(0), &Command::EStop);
     }
 
     /// Clears the e-stop and faults (console and unit); drives stay off
@@ -336,10 +336,13 @@ impl<T: Transport> Device<T> {
         self.commanded = None;
         let moving = self.want_enabled && self.faults.is_empty() && !self.estop && *self.link.state() == LinkState::Connected;
         if moving && let Some(t) = targets {
-            self.link.send(&Command::MotorTargets(*t))?;
-            self.last_send_us = now_us;
-        } else if now_us.saturating_sub(self.last_send_us) >= self.cfg.heartbeat_us && *self.link.state() == LinkState::Connected {
-            self.link.send(&Command::Heartbeat)?;
+            if self.link.send_paced(now_us, &Command::MotorTargets(*t))?.is_some() {
+                self.last_send_us = now_us;
+            }
+        } else if now_us.saturating_sub(self.last_send_us) >= self.cfg.heartbeat_us
+            && *self.link.state() == LinkState::Connected
+            && self.link.send_paced(now_us, &Command::Heartbeat)?.is_some()
+        {
             self.last_send_us = now_us;
         }
         Ok(())
@@ -455,7 +458,7 @@ impl<T: Transport> Device<T> {
     fn send_pending(&mut self, now_us: u64) -> Result<(), LinkError> {
         let pending = std::mem::take(&mut self.pending);
         for c in &pending {
-            let seq = self.link.send(c)?;
+            let seq = self.link.send(now_us, c)?;
             match c {
                 Command::ResetEStop => self.reset_seq = Some(seq),
                 Command::Enable => self.enable_seq = Some(seq),
@@ -478,12 +481,15 @@ impl<T: Transport> Device<T> {
             let next = self.nested_entry(&start, next);
             self.commanded = Some(next);
             let cmd = self.motor_targets(&Joints::from_vector(&next));
-            self.link.send(&cmd)?;
-            self.last_send_us = now_us;
+            if self.link.send_paced(now_us, &cmd)?.is_some() {
+                self.last_send_us = now_us;
+            }
             return Ok(());
         }
-        if now_us.saturating_sub(self.last_send_us) >= self.cfg.heartbeat_us && *self.link.state() == LinkState::Connected {
-            self.link.send(&Command::Heartbeat)?;
+        if now_us.saturating_sub(self.last_send_us) >= self.cfg.heartbeat_us
+            && *self.link.state() == LinkState::Connected
+            && self.link.send_paced(now_us, &Command::Heartbeat)?.is_some()
+        {
             self.last_send_us = now_us;
         }
         Ok(())

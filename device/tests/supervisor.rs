@@ -3,7 +3,7 @@
 //! state with its reason; both watchdogs stop the drives within 100 ms.
 
 use dissector_core::{Joints, Robot};
-use dissector_device::link::{FaultyTransport, Link, LinkFaults, LinkState, LinkTiming, SimTransport};
+use dissector_device::link::{FaultyTransport, Link, LinkError, LinkFaults, LinkState, LinkTiming, SimTransport, Transport};
 use dissector_device::protocol::UnitState;
 use dissector_device::sim::{SimConfig, SimUnit, UnitFault};
 use dissector_device::supervisor::{Device, DeviceSnapshot, Fault, SupervisorConfig};
@@ -289,4 +289,119 @@ fn entering_the_nested_region_never_jumps_a_joint() {
     let s = r.dev.snapshot();
     assert!(s.faults.is_empty(), "{:?}", s.faults);
     assert!((s.commanded.unwrap().q_d_mm + 3.0).abs() < 1e-9);
+}
+
+/// A line slower than the console's commands (a serial adapter at a low
+/// baud rate, an emulator's UART): `bytes_per_s` towards the unit, a 16 KiB
+/// buffer that drops a frame which finds it full; how old each command is
+/// when the unit takes it.
+struct SlowLine {
+    inner: SimTransport,
+    bytes_per_s: f64,
+    queue: std::collections::VecDeque<(Vec<u8>, u64)>,
+    queued_bytes: usize,
+    line_free_us: f64,
+    now_us: u64,
+    /// The oldest a command was when the unit took it, after `from_us`.
+    worst_age_us: u64,
+    from_us: u64,
+}
+
+impl Transport for SlowLine {
+    fn send(&mut self, bytes: &[u8]) -> Result<(), LinkError> {
+        if self.queued_bytes + bytes.len() <= 16 * 1024 {
+            self.queued_bytes += bytes.len();
+            self.queue.push_back((bytes.to_vec(), self.now_us));
+        }
+        Ok(())
+    }
+    fn recv(&mut self, now_us: u64, buf: &mut Vec<u8>) -> Result<(), LinkError> {
+        self.now_us = now_us;
+        while let Some((f, sent)) = self.queue.front() {
+            let done = self.line_free_us.max(*sent as f64) + f.len() as f64 / self.bytes_per_s * 1e6;
+            if done > now_us as f64 {
+                break;
+            }
+            if now_us >= self.from_us {
+                self.worst_age_us = self.worst_age_us.max(now_us - sent);
+            }
+            self.line_free_us = done;
+            let (f, _) = self.queue.pop_front().expect("checked");
+            self.queued_bytes -= f.len();
+            self.inner.send(&f)?;
+        }
+        self.inner.recv(now_us, buf)
+    }
+    fn describe(&self) -> String {
+        "a slow line".into()
+    }
+}
+
+/// On a line that takes 5 KB/s (about 100 target frames a second) under a
+/// console ticking at 1 kHz, the link paces its targets: the unit takes
+/// commands at most a few tens of milliseconds old and follows a moving
+/// target without a fault. Unpaced, the line's buffer fills with stale
+/// targets until the tube lags so far behind that the tracking check stops
+/// the drives.
+#[test]
+fn a_slow_line_carries_fresh_targets_not_a_queue_of_stale_ones() {
+    for paced in [true, false] {
+        let line = SlowLine {
+            inner: SimTransport::new(SimUnit::calibrated(SimConfig::default(), 1)),
+            bytes_per_s: 5000.0,
+            queue: std::collections::VecDeque::new(),
+            queued_bytes: 0,
+            line_free_us: 0.0,
+            now_us: 0,
+            worst_age_us: 0,
+            from_us: 0,
+        };
+        let timing = LinkTiming {
+            command_lag_us: if paced { LinkTiming::default().command_lag_us } else { u64::MAX },
+            max_in_flight: if paced { LinkTiming::default().max_in_flight } else { usize::MAX },
+            ..LinkTiming::default()
+        };
+        let mut dev = Device::new(Link::new(line, timing), Robot::default(), SupervisorConfig::default());
+        let mut now_us = 0;
+        let mut s = dev.snapshot();
+        for _ in 0..200 {
+            now_us += TICK_US;
+            s = dev.tick(now_us, None);
+        }
+        assert_eq!(s.link, LinkState::Connected, "{s:?}");
+        assert!(dev.enable());
+        let mut worst_lag_mm = 0.0f64;
+        for k in 0..8000u64 {
+            now_us += TICK_US;
+            // a slow sweep of the proximal translation: ±3 mm, 3 mm/s at most
+            let t = Joints {
+                q_p_mm: 4.0 + 3.0 * (k as f64 * 1e-3).sin(),
+                ..Joints::default()
+            };
+            s = dev.tick(now_us, Some(&t));
+            if !paced && !s.faults.is_empty() {
+                eprintln!("unpaced: {:?} after {k} ms", s.faults);
+                break;
+            }
+            assert!(s.faults.is_empty(), "paced: {:?}", s.faults);
+            if let (Some(c), Some(m)) = (s.commanded, s.measured)
+                && k > 2000
+            {
+                worst_lag_mm = worst_lag_mm.max((c.q_p_mm - m.q_p_mm).abs());
+            }
+        }
+        let line = dev.link().transport();
+        let age_ms = line.worst_age_us as f64 / 1000.0;
+        eprintln!(
+            "paced {paced}: commands up to {age_ms:.0} ms old at the unit, {} held, lag up to {worst_lag_mm:.2} mm",
+            dev.link().held_commands
+        );
+        if paced {
+            assert!(age_ms < 80.0, "paced: commands {age_ms} ms old");
+            assert!(dev.link().held_commands > 1000, "paced: targets were held");
+        } else {
+            // the queue builds until the tracking check stops the drives
+            assert!(age_ms > 200.0, "unpaced: the queue builds up ({age_ms} ms)");
+        }
+    }
 }

@@ -1,13 +1,20 @@
 //! The vessel phantom of demo mode (`assets/phantom.toml`): a lumen made of
 //! straight round-ended tubes, and a clot in it.
 //!
-//! Distances here are what the simulated endoscope's shader computes too
-//! (`shaders/endoscope.wgsl` marches the same function): a point's
-//! *clearance* is `max_i (r_i - d_i)`, with `d_i` its distance to vessel
-//! `i`'s axis segment. Inside the lumen it is positive, and it never exceeds
-//! the true distance to the wall (a ball of that radius lies inside one
-//! vessel); it equals it wherever one vessel alone is nearest, and
-//! underestimates only near the rim of a branch opening.
+//! Two distances to the wall. The *clearance bound* is what the simulated
+//! endoscope's shader computes too (`shaders/endoscope.wgsl` marches the
+//! same function): `max_i (r_i - d_i)`, with `d_i` a point's distance to
+//! vessel `i`'s axis segment. Inside the lumen it is positive, and it never
+//! exceeds the true distance to the wall (a ball of that radius lies inside
+//! one vessel), which suits a ray march; it equals it wherever one vessel
+//! alone is nearest, and underestimates near the rim of a branch opening,
+//! where the walls of two vessels meet at an edge standing into the lumen
+//! (by 0.5 mm for a tube passing the rim of the demo phantom's 9 mm branch).
+//! The *wall distance* ([`Phantom::wall_distance_mm`]) is the true one,
+//! within 0.05 mm: the nearest point of the wall lies either at the foot of
+//! one vessel's wall where no other vessel covers it, or on a rim, and the
+//! rims are traced once when the phantom is built. The tube's clearance
+//! ([`Phantom::clearance`], contact warnings, the tour's plan) uses it.
 
 use crate::config::ConfigError;
 use crate::kinematics::{BackbonePoint, Section};
@@ -84,8 +91,159 @@ impl Clearance {
 /// The phantom.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Phantom {
+    /// Read-only after construction: the rims are traced from them.
     pub vessels: Vec<Vessel>,
     pub clot: Option<Clot>,
+    rims: Vec<Rim>,
+}
+
+/// Where the walls of two vessels meet, outside every other vessel: points
+/// at most [`RIM_STEP_MM`] apart along it, and a sphere holding them all.
+#[derive(Debug, Clone, PartialEq)]
+struct Rim {
+    points: Vec<Point3<f64>>,
+    centre: Point3<f64>,
+    radius_mm: f64,
+}
+
+/// The rims' sampling, mm: a point of a rim lies within this of a sample,
+/// so a distance to the samples overestimates the one to the rim by at
+/// most this much, and [`Phantom::wall_distance_mm`] takes it off.
+const RIM_STEP_MM: f64 = 0.05;
+
+/// A vessel's wall as a surface: `s` along a meridian (the start cap from
+/// `-pi r / 2`, the cylinder from 0 to the length `L`, the end cap up to
+/// `L + pi r / 2`), `theta` around the axis.
+struct WallChart {
+    from: Point3<f64>,
+    axis: Vector3<f64>,
+    e1: Vector3<f64>,
+    e2: Vector3<f64>,
+    length_mm: f64,
+    radius_mm: f64,
+}
+
+impl WallChart {
+    fn new(v: &Vessel) -> Self {
+        let axis = v.direction();
+        let helper = if axis.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+        let e1 = axis.cross(&helper).normalize();
+        let e2 = axis.cross(&e1);
+        Self {
+            from: v.from_in_base,
+            axis,
+            e1,
+            e2,
+            length_mm: (v.to_in_base - v.from_in_base).norm(),
+            radius_mm: v.radius_mm,
+        }
+    }
+
+    fn s_range(&self) -> (f64, f64) {
+        let cap = std::f64::consts::FRAC_PI_2 * self.radius_mm;
+        (-cap, self.length_mm + cap)
+    }
+
+    fn point(&self, s: f64, theta: f64) -> Point3<f64> {
+        let r = self.radius_mm;
+        let radial = self.e1 * theta.cos() + self.e2 * theta.sin();
+        let (centre, along) = if s < 0.0 {
+            (0.0, s / r)
+        } else if s > self.length_mm {
+            (self.length_mm, (s - self.length_mm) / r)
+        } else {
+            return self.from + self.axis * s + radial * r;
+        };
+        self.from + self.axis * (centre + r * along.sin()) + radial * (r * along.cos())
+    }
+}
+
+/// The rim of vessels `i` and `j` (traced on the narrower one's wall), or
+/// none when their walls do not meet outside the other vessels.
+fn trace_rim(vessels: &[Vessel], i: usize, j: usize) -> Option<Rim> {
+    let (a, b) = (vessels.get(i)?, vessels.get(j)?);
+    let (on, other) = if a.radius_mm <= b.radius_mm { (a, b) } else { (b, a) };
+    // walls that cannot meet: axes further apart than the radii together
+    let gap = segment_distance(&on.from_in_base, &on.to_in_base, &other.from_in_base, &other.to_in_base);
+    if gap > on.radius_mm + other.radius_mm {
+        return None;
+    }
+    let chart = WallChart::new(on);
+    let g = |s: f64, t: f64| other.axis_distance_mm(&chart.point(s, t)) - other.radius_mm;
+    let root = |mut lo: f64, mut hi: f64, f: &dyn Fn(f64) -> f64| {
+        let below = f(lo) < 0.0;
+        for _ in 0..40 {
+            let mid = 0.5 * (lo + hi);
+            if (f(mid) < 0.0) == below {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        0.5 * (lo + hi)
+    };
+    let (s0, s1) = chart.s_range();
+    let n_theta = ((std::f64::consts::TAU * on.radius_mm / RIM_STEP_MM).ceil() as usize).max(8);
+    let n_s = (((s1 - s0) / RIM_STEP_MM).ceil() as usize).max(8);
+    let mut points = Vec::new();
+    // along each meridian (a coarse scan, then bisection at each crossing)
+    let coarse_s = (((s1 - s0) / 0.25).ceil() as usize).max(8);
+    for k in 0..n_theta {
+        let t = std::f64::consts::TAU * k as f64 / n_theta as f64;
+        let f = |s: f64| g(s, t);
+        for m in 0..coarse_s {
+            let (lo, hi) = (
+                s0 + (s1 - s0) * m as f64 / coarse_s as f64,
+                s0 + (s1 - s0) * (m + 1) as f64 / coarse_s as f64,
+            );
+            if (f(lo) < 0.0) != (f(hi) < 0.0) {
+                points.push(chart.point(root(lo, hi, &f), t));
+            }
+        }
+    }
+    // and around each parallel, where a rim runs along the meridians
+    let coarse_t = ((std::f64::consts::TAU * on.radius_mm / 0.25).ceil() as usize).max(8);
+    for m in 0..=n_s {
+        let s = s0 + (s1 - s0) * m as f64 / n_s as f64;
+        let f = |t: f64| g(s, t);
+        for k in 0..coarse_t {
+            let (lo, hi) = (
+                std::f64::consts::TAU * k as f64 / coarse_t as f64,
+                std::f64::consts::TAU * (k + 1) as f64 / coarse_t as f64,
+            );
+            if (f(lo) < 0.0) != (f(hi) < 0.0) {
+                points.push(chart.point(s, root(lo, hi, &f)));
+            }
+        }
+    }
+    // only where no third vessel covers it is it wall
+    points.retain(|q| {
+        vessels
+            .iter()
+            .enumerate()
+            .all(|(k, v)| k == i || k == j || v.axis_distance_mm(q) >= v.radius_mm - 1e-9)
+    });
+    if points.is_empty() {
+        return None;
+    }
+    let centre = Point3::from(points.iter().map(|q| q.coords).sum::<Vector3<f64>>() / points.len() as f64);
+    let radius_mm = points.iter().map(|q| (q - centre).norm()).fold(0.0, f64::max);
+    Some(Rim { points, centre, radius_mm })
+}
+
+/// The shortest distance between segments `p0 p1` and `q0 q1` (sampled
+/// finely enough to tell whether two vessels may meet: within 0.1 mm).
+fn segment_distance(p0: &Point3<f64>, p1: &Point3<f64>, q0: &Point3<f64>, q1: &Point3<f64>) -> f64 {
+    let q = Vessel {
+        name: String::new(),
+        from_in_base: *q0,
+        to_in_base: *q1,
+        radius_mm: 0.0,
+    };
+    let n = (((p1 - p0).norm() / 0.1).ceil() as usize).max(1);
+    (0..=n)
+        .map(|k| q.axis_distance_mm(&(p0 + (p1 - p0) * (k as f64 / n as f64))))
+        .fold(f64::INFINITY, f64::min)
 }
 
 #[derive(Deserialize)]
@@ -140,12 +298,72 @@ fn diameter(field: String, d: f64) -> Result<f64, ConfigError> {
 pub const MAX_VESSELS: usize = 8;
 
 impl Default for Phantom {
+    /// The shipped phantom (parsed and its rims traced once a process).
     fn default() -> Self {
-        Self::from_toml_str(DEFAULT_PHANTOM_TOML).expect("the shipped assets/phantom.toml is valid")
+        static SHIPPED: std::sync::LazyLock<Phantom> =
+            std::sync::LazyLock::new(|| Phantom::from_toml_str(DEFAULT_PHANTOM_TOML).expect("the shipped assets/phantom.toml is valid"));
+        SHIPPED.clone()
     }
 }
 
 impl Phantom {
+    /// A phantom of these vessels (at most [`MAX_VESSELS`]) and clot, its
+    /// rims traced (a few milliseconds a pair of vessels that meet).
+    #[must_use]
+    pub fn new(vessels: Vec<Vessel>, clot: Option<Clot>) -> Self {
+        let mut rims = Vec::new();
+        for i in 0..vessels.len() {
+            for j in i + 1..vessels.len() {
+                rims.extend(trace_rim(&vessels, i, j));
+            }
+        }
+        Self { vessels, clot, rims }
+    }
+
+    /// The true distance from `p` to the wall inside the lumen (within
+    /// 0.05 mm, never more than it), where [`Self::wall_clearance_mm`] may
+    /// say less near a rim; outside the lumen the same as that, negative.
+    #[must_use]
+    pub fn wall_distance_mm(&self, p: &Point3<f64>) -> f64 {
+        let bound = self.wall_clearance_mm(p);
+        if bound <= 0.0 {
+            return bound;
+        }
+        let mut best = f64::INFINITY;
+        // the foot of each vessel's wall, where no other vessel covers it
+        for (i, v) in self.vessels.iter().enumerate() {
+            let ab = v.to_in_base - v.from_in_base;
+            let t = ((p - v.from_in_base).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
+            let on_axis = v.from_in_base + ab * t;
+            let d = (p - on_axis).norm();
+            let gap = (v.radius_mm - d).abs();
+            if gap >= best {
+                continue;
+            }
+            // on the axis every point of a circle is a foot: taken as is
+            // (less than the truth at worst)
+            let covered = d > 1e-9 && {
+                let foot = on_axis + (p - on_axis) * (v.radius_mm / d);
+                self.vessels
+                    .iter()
+                    .enumerate()
+                    .any(|(k, w)| k != i && w.axis_distance_mm(&foot) < w.radius_mm - 1e-9)
+            };
+            if !covered {
+                best = gap;
+            }
+        }
+        // the rims
+        for rim in &self.rims {
+            if (p - rim.centre).norm() - rim.radius_mm - RIM_STEP_MM >= best {
+                continue;
+            }
+            for q in &rim.points {
+                best = best.min((p - q).norm() - RIM_STEP_MM);
+            }
+        }
+        best.max(bound)
+    }
     /// Parses and validates a phantom description.
     ///
     /// # Errors
@@ -195,7 +413,7 @@ impl Phantom {
                 radius_mm: diameter("clot.diameter_mm".into(), c.diameter_mm)?,
             }),
         };
-        let phantom = Self { vessels, clot };
+        let phantom = Self::new(vessels, clot);
         if phantom.wall_clearance_mm(&Point3::origin()) <= 0.0 {
             return Err(invalid("vessel".into(), "the robot base (0, 0, 0)", "inside a vessel"));
         }
@@ -264,8 +482,9 @@ impl Phantom {
         None
     }
 
-    /// The backbone point whose tube surface comes closest to the wall.
-    /// `radius_mm` gives the tube's outer radius per section.
+    /// The backbone point whose tube surface comes closest to the wall
+    /// (its [`Self::wall_distance_mm`]). `radius_mm` gives the tube's outer
+    /// radius per section.
     #[must_use]
     pub fn clearance(&self, backbone: &[BackbonePoint], radius_mm: impl Fn(Section) -> f64) -> Option<Clearance> {
         backbone
@@ -273,7 +492,7 @@ impl Phantom {
             .map(|b| {
                 let p = Point3::from(b.base_from_point.translation.vector);
                 Clearance {
-                    gap_mm: self.wall_clearance_mm(&p) - radius_mm(b.section),
+                    gap_mm: self.wall_distance_mm(&p) - radius_mm(b.section),
                     arc_mm: b.arc_mm,
                     section: b.section,
                     point_in_base: p,
@@ -381,6 +600,75 @@ mod tests {
         let a = p.opening_in_base(1).unwrap();
         let into = p.ray_cast(&o, &(a - o).normalize(), 500.0).unwrap();
         assert!(into.distance_mm > (a - o).norm() + 5.0, "{into:?}");
+    }
+
+    /// The wall as a cloud: every vessel's wall sampled every 0.1 mm where
+    /// no other vessel covers it (slow, independent of the feet and rims).
+    fn wall_cloud(p: &Phantom, near: &Point3<f64>, within_mm: f64) -> Vec<Point3<f64>> {
+        let mut cloud = Vec::new();
+        for (i, v) in p.vessels.iter().enumerate() {
+            let chart = WallChart::new(v);
+            let (s0, s1) = chart.s_range();
+            let n_s = ((s1 - s0) / 0.1).ceil() as usize;
+            let n_t = (std::f64::consts::TAU * v.radius_mm / 0.1).ceil() as usize;
+            for a in 0..=n_s {
+                let s = s0 + (s1 - s0) * a as f64 / n_s as f64;
+                // a whole parallel far away: skipped
+                if (chart.point(s, 0.0) - near).norm() > within_mm + 2.0 * v.radius_mm {
+                    continue;
+                }
+                for b in 0..n_t {
+                    let q = chart.point(s, std::f64::consts::TAU * b as f64 / n_t as f64);
+                    if (q - near).norm() <= within_mm
+                        && p.vessels
+                            .iter()
+                            .enumerate()
+                            .all(|(k, w)| k == i || w.axis_distance_mm(&q) >= w.radius_mm)
+                    {
+                        cloud.push(q);
+                    }
+                }
+            }
+        }
+        cloud
+    }
+
+    #[test]
+    fn the_wall_distance_is_the_true_one_near_every_branch_opening() {
+        let p = Phantom::default();
+        assert!(p.rims.len() >= 3, "each branch's opening into the main vessel: {}", p.rims.len());
+        let mut rng = 0x2545_f491_4f6c_dd1du64;
+        let mut next = move || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            (rng >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (mut tested, mut under_bound, mut worst) = (0, 0, 0.0f64);
+        for k in 1..p.vessels.len() {
+            let rim_centre = p.opening_in_base(k).unwrap();
+            for _ in 0..40 {
+                // within 6 mm of the opening, inside the lumen
+                let q = rim_centre + Vector3::new(next() - 0.5, next() - 0.5, next() - 0.5) * 12.0;
+                let bound = p.wall_clearance_mm(&q);
+                if bound <= 0.2 {
+                    continue;
+                }
+                let exact = p.wall_distance_mm(&q);
+                let cloud = wall_cloud(&p, &q, exact + 1.0);
+                let truth = cloud.iter().map(|c| (c - q).norm()).fold(f64::INFINITY, f64::min);
+                // the cloud's 0.1 mm spacing overestimates by 0.07 at most
+                assert!(exact <= truth + 1e-9, "{q:?}: {exact} over the wall's {truth}");
+                assert!(exact >= truth - 0.07 - RIM_STEP_MM, "{q:?}: {exact} under the wall's {truth}");
+                assert!(exact >= bound - 1e-12);
+                worst = worst.max(truth - exact);
+                under_bound += usize::from(exact > bound + 0.05);
+                tested += 1;
+            }
+        }
+        assert!(tested >= 30, "{tested} points tested");
+        assert!(under_bound >= 8, "the bound says less near a rim: {under_bound} points");
+        eprintln!("{tested} points near the openings: within {worst:.3} mm of the sampled wall; the bound low at {under_bound}");
     }
 
     #[test]

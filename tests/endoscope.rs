@@ -147,10 +147,10 @@ fn the_lit_image_falls_off_with_distance_and_shows_the_clot() {
     let i = ((20 * 96 + 48) * 4) as usize;
     assert!(f64::from(img[i]) > 1.5 * f64::from(img[i + 1]), "{:?}", &img[i..i + 3]);
 
-    // down branch A towards the clot: the image centre is the pale clot
-    let v = &phantom.vessels[1];
+    // down branch C towards the clot: the image centre is the pale clot
+    let v = &phantom.vessels[3];
     let clot = phantom.clot.unwrap();
-    let eye = v.from_in_base + v.direction() * 16.0;
+    let eye = v.from_in_base + v.direction() * 12.0;
     let pose = camera(eye, clot.center_in_base - eye, Vector3::z());
     let hit = phantom.ray_cast(&eye, &(clot.center_in_base - eye).normalize(), 100.0).unwrap();
     assert_eq!(hit.surface, Surface::Clot);

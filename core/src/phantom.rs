@@ -675,7 +675,7 @@ mod tests {
     fn the_clot_is_seen_from_the_branch() {
         let p = Phantom::default();
         let c = p.clot.unwrap();
-        let v = &p.vessels[1];
+        let v = &p.vessels[3];
         let o = v.from_in_base + v.direction() * 5.0;
         let hit = p.ray_cast(&o, &(c.center_in_base - o).normalize(), 100.0).unwrap();
         assert_eq!(hit.surface, Surface::Clot);
@@ -708,23 +708,26 @@ mod tests {
     }
 
     #[test]
-    fn the_clot_is_reachable_down_branch_a_without_touching_the_wall() {
+    fn the_clot_is_reachable_down_branch_c_without_touching_the_wall() {
         use crate::kinematics::Joints;
         let robot = crate::Robot::default();
         let p = Phantom::default();
+        // the tour's pose at the clot (app/src/control/tour_plan.rs)
         let j = Joints {
-            q_p_mm: 2.5,
-            d_p_mm: 1.418,
-            q_d_mm: 0.0,
-            d_d_mm: 2.313,
-            ..Joints::default()
+            q_p_mm: 10.0,
+            d_p_mm: 0.653,
+            phi_p_rad: 1.745,
+            q_d_mm: 9.828,
+            d_d_mm: 1.305,
+            phi_d_rad: 0.0,
         };
         let radius = |s: Section| if s == Section::Proximal { 1.75 } else { 1.45 };
         let c = p.clearance(&robot.backbone(&j, 0.5), radius).unwrap();
-        assert!(!c.contact(), "{c:?}");
+        assert!(c.gap_mm > 0.5, "{c:?}");
         let tip = robot.forward(&j).tip_in_base();
         let d = p.clot_distance_mm(&tip);
-        assert!((1.5..2.5).contains(&d), "tip {tip:?} is {d} mm from the clot");
+        assert!((3.0..4.0).contains(&d), "tip {tip:?} is {d} mm from the clot");
+        assert!(p.vessels[3].axis_distance_mm(&tip) < p.vessels[3].radius_mm, "in branch C");
     }
 
     #[test]
@@ -736,7 +739,7 @@ mod tests {
         };
         assert!(bad("diameter_mm = 25.0", "diameter_mm = -1.0").contains("vessel[0].diameter_mm"));
         assert!(bad("from_mm = [0.0, 0.0, -30.0]", "from_mm = [0.0, 0.0, 20.0]").contains("robot base"));
-        assert!(bad("center_mm = [25.414, 0.0, 42.357]", "center_mm = [80.0, 0.0, 36.0]").contains("clot.center_mm"));
+        assert!(bad("center_mm = [-3.420, 19.397, 65.973]", "center_mm = [80.0, 0.0, 36.0]").contains("clot.center_mm"));
         assert!(bad("version = 1", "version = 2").contains("version"));
         assert!(bad("diameter_mm = 25.0", "diameter = 25.0").contains("unknown field"));
         assert!(Phantom::from_toml_str("not toml [").is_err());

@@ -13,6 +13,7 @@ pub mod environment;
 pub mod figures;
 pub mod homing;
 pub mod inputs;
+pub mod joint_paths;
 pub mod journal;
 pub mod modes;
 pub mod realtime;
@@ -21,6 +22,7 @@ pub mod ring;
 pub mod stepped;
 pub mod tick_record;
 pub mod tour;
+pub mod tour_branch;
 pub mod tour_plan;
 
 #[cfg(test)]

@@ -15,15 +15,14 @@
 
 use crate::control::contract::SegmentSel;
 use crate::control::environment::tube_clearance;
+use crate::control::tour_branch::{branch_entries, clot_branch};
 use dissector_core::phantom::Phantom;
 use dissector_core::{IkSolver, IkStatus, IkTarget, Joints, Robot, paths};
 use nalgebra::{Point3, Vector3};
 use std::f64::consts::{FRAC_PI_2, PI};
 
-/// The least gap the plan keeps between the tube and the phantom's wall.
-/// Half a millimetre. (In the demo phantom's 9 mm branch no way in that
-/// the planner tries keeps it yet: the branch chapters are left out there,
-/// said in the plan's notes.)
+/// The least gap the plan keeps between the tube and the phantom's wall
+/// (its true distance, [`Phantom::wall_distance_mm`]): half a millimetre.
 pub const CLEARANCE_MARGIN_MM: f64 = 0.5;
 /// The tip's peak speed along tip-mode paths.
 pub const TIP_SPEED_MM_S: f64 = 4.0;
@@ -40,7 +39,7 @@ const CLOT_GAPS_MM: [f64; 6] = [1.5, 2.0, 2.5, 3.0, 3.5, 4.5];
 /// Where the way into the branch may end, short of the clot's surface, mm
 /// (the furthest whose pose keeps the margin): from there tip mode goes on
 /// along the branch's axis.
-const ENTRY_GAPS_MM: [f64; 7] = [6.0, 4.5, 3.5, 3.0, 2.5, 2.0, 1.5];
+const ENTRY_GAPS_MM: [f64; 9] = [10.0, 8.0, 6.0, 4.5, 3.5, 3.0, 2.5, 2.0, 1.5];
 
 /// What a chapter moves.
 #[derive(Debug, Clone, PartialEq)]
@@ -329,97 +328,6 @@ fn segment_poses(robot: &Robot, a: f64) -> Vec<(Joints, SegmentSel)> {
     ]
 }
 
-/// The vessel that holds the clot (not the first, the main one), and the
-/// point on its axis `gap_mm` short of the clot's surface.
-fn clot_branch(phantom: &Phantom, gap_mm: f64) -> Option<(usize, Point3<f64>)> {
-    let clot = phantom.clot?;
-    let k = (1..phantom.vessels.len()).min_by(|&a, &b| {
-        phantom.vessels[a]
-            .axis_distance_mm(&clot.center_in_base)
-            .total_cmp(&phantom.vessels[b].axis_distance_mm(&clot.center_in_base))
-    })?;
-    let v = &phantom.vessels[k];
-    let u = v.direction();
-    // walk along the axis to where the gap to the clot's surface is the one wanted
-    let length = (v.to_in_base - v.from_in_base).norm();
-    let mut best = None;
-    let mut s = 0.0;
-    while s <= length {
-        let p = v.from_in_base + u * s;
-        if phantom.clot_distance_mm(&p) <= gap_mm {
-            break;
-        }
-        best = Some(p);
-        s += 0.1;
-    }
-    best.map(|p| (k, p))
-}
-
-/// Tip paths from the straight pose into branch `k` up to `goal`, best
-/// first. The pose at the goal is the one of several IK solutions (from a
-/// grid of seeds bent towards the branch) that keeps the tube furthest from
-/// the wall; the way there is a joint move, as a surgeon would make it:
-/// bend towards the branch with the distal tube drawn back, then advance it
-/// into the branch (every point of the path is reachable: it is the tip of
-/// poses along the way). The plan's check then follows it in tip mode.
-fn branch_entries(robot: &Robot, phantom: &Phantom, k: usize, goal: Point3<f64>) -> Vec<Vec<Joints>> {
-    let u = phantom.vessels[k].direction();
-    let ik = IkSolver::new(robot);
-    let azimuth = u.y.atan2(u.x);
-    let target = IkTarget {
-        tip_in_base: goal,
-        z_in_base: None,
-    };
-    let frac = |r: dissector_core::config::Range, f: f64| r.min + (r.max - r.min) * f;
-    let mut poses: Vec<(f64, Joints)> = Vec::new();
-    for q_p in [0.0, 0.2, 0.4, 0.6] {
-        for d_p in [0.3, 0.45, 0.6] {
-            for q_d in [0.35, 0.45, 0.55] {
-                for d_d in [0.5, 0.7, 0.9] {
-                    let seed = Joints {
-                        q_p_mm: frac(robot.joints.q_p_mm, q_p),
-                        d_p_mm: frac(robot.joints.d_p_mm, d_p),
-                        phi_p_rad: azimuth,
-                        q_d_mm: frac(robot.joints.q_d_mm, q_d),
-                        d_d_mm: frac(robot.joints.d_d_mm, d_d),
-                        phi_d_rad: azimuth,
-                    };
-                    let s = ik.solve(&target, Some(&seed));
-                    if s.status == IkStatus::Converged
-                        && let Some(c) = tube_clearance(phantom, robot, &s.joints)
-                        && c.gap_mm >= CLEARANCE_MARGIN_MM
-                    {
-                        poses.push((c.gap_mm, s.joints));
-                    }
-                }
-            }
-        }
-    }
-    poses.sort_by(|a, b| b.0.total_cmp(&a.0));
-    let straight = Joints::default();
-    let nested = robot.joints.q_d_mm.min;
-    let mut ways = Vec::new();
-    for (_, at_goal) in poses.iter().take(12) {
-        for aim in [0.6, 0.8, 1.0, 1.2] {
-            // the proximal aimed at the branch with the distal drawn in,
-            // then the distal bent and advanced into the branch
-            let aimed = Joints {
-                d_p_mm: robot.joints.d_p_mm.clamp(at_goal.d_p_mm * aim),
-                q_d_mm: nested,
-                ..*at_goal
-            };
-            let bent = Joints {
-                q_d_mm: robot.joints.q_d_mm.clamp(0.0),
-                ..*at_goal
-            };
-            for way in [vec![straight, aimed, bent, *at_goal], vec![straight, aimed, *at_goal]] {
-                ways.push(way);
-            }
-        }
-    }
-    ways
-}
-
 impl TourPlan {
     /// The plan of a console whose tour starts after `after_idle_us` (none:
     /// it never starts, nothing is planned).
@@ -504,7 +412,11 @@ impl TourPlan {
             ENTRY_GAPS_MM
                 .iter()
                 .filter_map(|&gap| clot_branch(p, gap).map(|(k, goal)| (gap, k, goal)))
-                .flat_map(|(gap, k, goal)| branch_entries(robot, p, k, goal).into_iter().map(move |w| (gap, w)))
+                .flat_map(|(gap, k, goal)| {
+                    branch_entries(robot, p, k, goal, CLEARANCE_MARGIN_MM)
+                        .into_iter()
+                        .map(move |w| (gap, w))
+                })
                 .collect()
         });
         if let Some(p) = phantom.filter(|_| !ways.is_empty()) {
@@ -512,7 +424,7 @@ impl TourPlan {
                 .iter()
                 .map(|(_, w)| {
                     let poses = w.iter().map(|j| (*j, SegmentSel::Distal)).collect();
-                    (Chapter::joints("Into the branch: aim, then advance", poses), None)
+                    (Chapter::joints("Into the branch", poses), None)
                 })
                 .collect();
             if let Some(used) = add(&mut plan, &mut at, "Into the branch", entries) {
@@ -647,12 +559,30 @@ mod tests {
         ] {
             assert!(names.contains(&n), "{n} missing: {names:?}, notes {:?}", plan.notes);
         }
-        // the branch: its chapters, or a sentence saying why not
-        assert!(
-            names.contains(&"Into the branch: aim, then advance") || plan.notes.iter().any(|n| n.starts_with("Into the branch: left out")),
-            "{:?}",
-            plan.notes
-        );
+        // into the branch, up to the clot in tip mode, and out again
+        for n in [
+            "Into the branch",
+            "Tip mode: to the clot",
+            "At the clot",
+            "Tip mode: back from the clot",
+            "Out of the branch",
+        ] {
+            assert!(names.contains(&n), "{n} missing: {names:?}, notes {:?}", plan.notes);
+        }
+        // the distance to the clot shrinks on the way to it, to a few mm
+        let to_clot = plan.chapters.iter().find(|c| c.name == "Tip mode: to the clot").expect("checked");
+        let distance = |t: f64| match to_clot.goal_at(t) {
+            Goal::Tip(p) => phantom.clot_distance_mm(&p),
+            Goal::Joints(..) => f64::NAN,
+        };
+        let (first, last) = (distance(0.0), distance(to_clot.duration_s()));
+        assert!(first > last + 3.0 && last < 5.0, "from {first} to {last} mm");
+        let mut before = first;
+        for k in 1..=50 {
+            let d = distance(to_clot.duration_s() * f64::from(k) / 50.0);
+            assert!(d <= before + 1e-9, "the distance grows: {before} -> {d}");
+            before = d;
+        }
         let min = plan.min_clearance_mm().expect("measured");
         assert!(min >= CLEARANCE_MARGIN_MM, "{min}");
         println!(

@@ -554,7 +554,10 @@ impl VideoPanel {
         if s.device.limited.iter().any(|&l| l) {
             warnings.push(("JOINT LIMIT".into(), AMBER));
         }
-        if s.singular {
+        // a singular pose (the straight tube is one) matters only where
+        // it holds the tip back: in tip mode, off its target (the status
+        // bar says it always)
+        if s.singular && s.tracking.is_some_and(|t| t.state != TrackState::Following) {
             warnings.push(("SINGULAR".into(), AMBER));
         }
         if let Some(t) = s.tracking.filter(|t| t.state == TrackState::OutOfReach) {

@@ -114,33 +114,44 @@ fn count_all(ch: &serde_json::Value) -> u64 {
 }
 
 #[test]
-fn a_recorder_killed_mid_session_leaves_a_readable_file_missing_at_most_a_second() {
+fn a_recorder_killed_mid_session_leaves_a_readable_file_missing_at_most_half_a_second() {
     let dir = tmp("killed");
-    let path = dir.join("killed.mcap");
-    let spawned = Instant::now();
-    let mut child = recording_demo(&path, std::process::Stdio::null());
-    std::thread::sleep(Duration::from_secs(3));
-    // SIGKILL: no destructor, no footer
-    child.kill().unwrap();
-    let alive = spawned.elapsed();
-    child.wait().unwrap();
-    let r = read(&path);
-    let tick = &r["channels"]["/control/tick"];
-    // log times are UTC: the console's clock is their distance from its epoch
-    let epoch: u64 = r["metadata"]["session"]["clock_epoch_unix_ns"].as_str().unwrap().parse().unwrap();
-    let last_s = (tick["last_ns"].as_u64().unwrap() - epoch) as f64 * 1e-9;
-    // the console's clock starts a little after the process
-    assert!(
-        last_s >= alive.as_secs_f64() - 1.0 - 0.3,
-        "recorded up to {last_s:.2} s of a session killed after {:.2} s: {r}",
-        alive.as_secs_f64()
-    );
-    eprintln!(
-        "killed after {:.3} s (from spawn): last tick recorded at {last_s:.3} s of the console's clock",
-        alive.as_secs_f64()
-    );
-    assert_eq!(tick["monotonic"], true);
-    assert!(tick["count"].as_u64().unwrap() > 1000);
+    // killed at four points 0.2 s apart: whatever the phase of the
+    // flushes, a period of a second would lose more than 0.6 s in one of
+    // them (the four cover 0.6 s of its phase)
+    // at 100 Hz the data fills a 256 KiB chunk in seconds, so what reaches
+    // the disk is the flushes' doing (at 1 kHz full chunks would be written
+    // more often than the flushes)
+    for (k, after_ms) in [2000u64, 2200, 2400, 2600].into_iter().enumerate() {
+        let path = dir.join(format!("killed-{k}.mcap"));
+        let mut child = Command::new(bin())
+            .args(["demo", "--headless", "--seconds", "60", "--rate-hz", "100", "--record"])
+            .arg(&path)
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(after_ms));
+        // SIGKILL: no destructor, no footer; the wall clock when it lands
+        child.kill().unwrap();
+        let killed_unix_ns = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_nanos() as u64;
+        child.wait().unwrap();
+        let r = read(&path);
+        let tick = &r["channels"]["/control/tick"];
+        // log times are UTC nanoseconds: the kill and the last recorded
+        // tick on the same time line
+        let last_ns = tick["last_ns"].as_u64().unwrap();
+        let lost_s = killed_unix_ns.saturating_sub(last_ns) as f64 * 1e-9;
+        // the README's claim: flushed twice a second, so at most the last
+        // half second is lost (and 0.1 s for the kill to land and the
+        // recorder's poll)
+        assert!(lost_s <= 0.6, "killed after {after_ms} ms: {lost_s:.3} s lost: {r}");
+        eprintln!("killed after {after_ms} ms: the last {lost_s:.3} s lost");
+        assert_eq!(tick["monotonic"], true);
+        assert!(tick["count"].as_u64().unwrap() > 50);
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 

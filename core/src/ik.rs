@@ -710,17 +710,32 @@ mod tests {
     fn reaches_a_nested_pose_and_keeps_the_rule() {
         let r = Robot::default();
         let ik = IkSolver::new(&r);
-        let j = r.in_force(&Joints {
-            q_p_mm: 6.0,
-            d_p_mm: 2.0,
-            phi_p_rad: -2.0,
-            q_d_mm: -3.0,
-            ..Joints::default()
-        });
-        let s = ik.solve(&target_of(&r, &j, true), None);
-        assert_eq!(s.status, IkStatus::Converged, "{s:?}");
-        if s.joints.q_d_mm < 0.0 {
-            assert_eq!(r.in_force(&s.joints), s.joints);
+        // a tip only a nested tube reaches: nearly straight, 4 mm short of
+        // the 50 mm the free tube is long at least (no curl of a longer
+        // tube puts its tip there with that direction)
+        for (q_d_mm, d_p_mm, phi_p_rad) in [(-4.0, 0.3, 0.0), (-3.0, 0.5, -2.0), (-4.5, 0.2, 1.0)] {
+            let j = r.in_force(&Joints {
+                q_p_mm: 0.0,
+                d_p_mm,
+                phi_p_rad,
+                q_d_mm,
+                ..Joints::default()
+            });
+            let t = target_of(&r, &j, true);
+            for seed in [
+                None,
+                Some(Joints::default()),
+                Some(Joints {
+                    q_d_mm: 5.0,
+                    ..Joints::default()
+                }),
+            ] {
+                let s = ik.solve(&t, seed.as_ref());
+                assert_eq!(s.status, IkStatus::Converged, "{j:?} from {seed:?}: {s:?}");
+                assert!(s.joints.q_d_mm < 0.0, "a nested solution: {s:?}");
+                // the rule holds: the bend and plane the nesting forces
+                assert_eq!(r.in_force(&s.joints), s.joints, "{s:?}");
+            }
         }
     }
 

@@ -268,24 +268,46 @@ fn entering_the_nested_region_never_jumps_a_joint() {
     r.run(3000, Some(&free));
     let nested = Robot::default().in_force(&Joints { q_d_mm: -3.0, ..free });
     let cfg = SupervisorConfig::default();
+    let (tol_d_d, tol_phi_d) = dissector_device::supervisor::NESTED_ENTRY_TOL;
+    let per_tick = cfg.max_velocity.map(|v| v * 1e-3 + 1e-9);
     let mut prev = r.dev.snapshot().commanded.unwrap();
     let mut entered_with = None;
+    let mut waited_at_the_boundary = 0;
     for _ in 0..4000 {
         let s = r.run(1, Some(&nested));
         let c = s.commanded.unwrap();
         let step = c.to_vector() - prev.to_vector();
+        let entering = c.q_d_mm < 0.0 && prev.q_d_mm >= 0.0;
         for i in 0..6 {
-            assert!(step[i].abs() <= cfg.max_velocity[i] * 1e-3 + 0.021, "joint {i} jumped {}", step[i]);
+            // every joint within its velocity limit at every tick; on the
+            // tick it nests, bend and plane take the forced values, which
+            // they had come within the entry tolerance of
+            let allowed = per_tick[i]
+                + match i {
+                    4 if entering => tol_d_d,
+                    5 if entering => tol_phi_d,
+                    _ => 0.0,
+                };
+            assert!(step[i].abs() <= allowed, "joint {i} stepped {} (allowed {allowed})", step[i]);
         }
-        if c.q_d_mm < 0.0 && entered_with.is_none() {
+        if entering {
             entered_with = Some(prev);
+        }
+        if entered_with.is_none() && c.q_d_mm == 0.0 && prev.q_d_mm == 0.0 {
+            waited_at_the_boundary += 1;
         }
         assert_eq!(Robot::default().in_force(&c), c, "the nested rule holds at every tick");
         prev = c;
     }
     let before = entered_with.expect("it nests in the end");
-    // it waited at the boundary until bend and plane matched
-    assert!(before.q_d_mm >= 0.0 && before.phi_d_rad.abs() <= 0.011, "{before:?}");
+    // it waited at the boundary (q_d held at 0) until bend and plane matched
+    // the nesting's: phi_d from 1 rad to 0 at 3 rad/s takes over 300 ticks
+    assert!(waited_at_the_boundary > 300, "waited {waited_at_the_boundary} ticks");
+    assert_eq!(before.q_d_mm, 0.0, "{before:?}");
+    assert!(
+        (before.d_d_mm - nested.d_d_mm).abs() <= tol_d_d + per_tick[4] && before.phi_d_rad.abs() <= tol_phi_d + per_tick[5],
+        "{before:?} against {nested:?}"
+    );
     let s = r.dev.snapshot();
     assert!(s.faults.is_empty(), "{:?}", s.faults);
     assert!((s.commanded.unwrap().q_d_mm + 3.0).abs() < 1e-9);

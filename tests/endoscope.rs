@@ -204,3 +204,54 @@ fn frame_time() {
     let ms = t.elapsed().as_secs_f64() * 1e3 / f64::from(n);
     eprintln!("simulated endoscope {}x{}: {ms:.2} ms a frame", s.width_px, s.height_px);
 }
+
+/// Where the adapter writes timestamps (lavapipe does), the endoscope's
+/// pass is timed: a figure comes back a few frames later, without waiting
+/// on the GPU, and a larger image takes longer.
+#[test]
+fn the_endoscope_pass_is_timed_by_the_adapter_s_timestamps() {
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+    let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions::default())).expect("a wgpu adapter");
+    if !adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY) {
+        eprintln!("skipped: {} writes no timestamps", adapter.get_info().name);
+        return;
+    }
+    let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+        required_features: wgpu::Features::TIMESTAMP_QUERY,
+        ..wgpu::DeviceDescriptor::default()
+    }))
+    .expect("a wgpu device");
+    let phantom = Phantom::default();
+    let pose = camera(Point3::new(0.0, 0.0, 10.0), Vector3::z(), Vector3::x());
+    let mut r = EndoscopeRenderer::new(&device);
+    assert!(r.timer.is_some(), "a timer where the device writes timestamps");
+    let median = |r: &mut EndoscopeRenderer, px: u32| {
+        let s = EndoscopeSettings {
+            width_px: px,
+            height_px: px,
+            ..EndoscopeSettings::default()
+        };
+        let mut ms = Vec::new();
+        for _ in 0..40 {
+            let t = r.timer.as_mut().unwrap();
+            t.collect(&device, &queue);
+            ms.extend(t.take_ms());
+            r.render(&device, &queue, &phantom, &pose, &s, Output::Image);
+        }
+        device.poll(wgpu::PollType::wait_indefinitely()).unwrap();
+        for _ in 0..3 {
+            let t = r.timer.as_mut().unwrap();
+            t.collect(&device, &queue);
+            device.poll(wgpu::PollType::wait_indefinitely()).unwrap();
+            ms.extend(t.take_ms());
+        }
+        assert!(ms.len() >= 10, "{} passes timed of 40", ms.len());
+        assert!(ms.iter().all(|&m| m > 0.0 && m < 2000.0), "{ms:?}");
+        ms.sort_by(f64::total_cmp);
+        ms[ms.len() / 2]
+    };
+    let small = median(&mut r, 64);
+    let large = median(&mut r, 256);
+    eprintln!("endoscope pass on the GPU: {small:.2} ms at 64x64, {large:.2} ms at 256x256");
+    assert!(large > 2.0 * small, "sixteen times the pixels: {small} -> {large} ms");
+}

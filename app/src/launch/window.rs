@@ -251,6 +251,7 @@ pub fn run(opts: Options) -> ExitCode {
                 present_mode: wgpu::PresentMode::AutoNoVsync,
                 ..egui_wgpu::SurfaceConfig::LOW_LATENCY
             },
+            wgpu_setup: timestamps_where_offered(),
             ..egui_wgpu::WgpuConfiguration::default()
         },
         ..eframe::NativeOptions::default()
@@ -285,4 +286,20 @@ pub fn run(opts: Options) -> ExitCode {
         }
     }
     window_exit(result)
+}
+
+/// egui's own device set-up, asking also for timestamp queries where the
+/// adapter offers them: the frame statistics give each paint callback's GPU
+/// time from them (`ui::gpu_timing`).
+fn timestamps_where_offered() -> egui_wgpu::WgpuSetup {
+    let egui_wgpu::WgpuSetup::CreateNew(mut new) = egui_wgpu::WgpuSetup::without_display_handle() else {
+        return egui_wgpu::WgpuSetup::without_display_handle();
+    };
+    let egui_own = std::sync::Arc::clone(&new.device_descriptor);
+    new.device_descriptor = std::sync::Arc::new(move |adapter| {
+        let mut d = egui_own(adapter);
+        d.required_features |= adapter.features() & wgpu::Features::TIMESTAMP_QUERY;
+        d
+    });
+    egui_wgpu::WgpuSetup::CreateNew(new)
 }

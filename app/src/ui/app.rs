@@ -49,6 +49,8 @@ pub struct ConsoleApp {
     demo: bool,
     /// The views' resolutions, chosen to hold the frame interval.
     budget: FrameBudget,
+    /// The renderer's state: the paint callbacks' costs are kept in it.
+    wgpu: Option<egui_wgpu::RenderState>,
 }
 
 impl ConsoleApp {
@@ -79,6 +81,12 @@ impl ConsoleApp {
         let budget = FrameBudget::new(FRAME_BUDGET_MS, if cpu { 2 } else { 0 });
         view3d.set_resolution(budget.resolution().view3d);
         panel.set_sim_resolution(budget.resolution().endoscope);
+        if let Some(rs) = wgpu {
+            rs.renderer
+                .write()
+                .callback_resources
+                .insert(crate::ui::gpu_timing::CallbackCosts::default());
+        }
         Self {
             control,
             robot,
@@ -94,6 +102,7 @@ impl ConsoleApp {
             stop: None,
             demo,
             budget,
+            wgpu: wgpu.cloned(),
         }
     }
 
@@ -202,6 +211,15 @@ impl eframe::App for ConsoleApp {
                     st.late_ticks,
                     st.jitter_p99_us
                 );
+                if let Some(c) = self.wgpu.as_ref().and_then(|rs| {
+                    rs.renderer
+                        .write()
+                        .callback_resources
+                        .get_mut::<crate::ui::gpu_timing::CallbackCosts>()
+                        .map(|c| (c.view3d.summary(), c.endoscope.summary()))
+                }) {
+                    eprintln!("dissector-console: paint callbacks: 3D view {}; simulated endoscope {}", c.0, c.1);
+                }
                 if let Some(w) = self
                     .last
                     .as_ref()

@@ -54,6 +54,8 @@ pub struct EndoscopeRenderer {
     current: usize,
     /// Drawing the image into egui's pass, when made for a screen.
     blit: Option<VideoBlit>,
+    /// Its pass's GPU time, where the adapter writes timestamps.
+    pub timer: Option<crate::ui::gpu_timing::PassTimer>,
 }
 
 /// How the image sits in the video panel.
@@ -110,6 +112,7 @@ impl EndoscopeRenderer {
             targets: Vec::new(),
             current: 0,
             blit: None,
+            timer: crate::ui::gpu_timing::PassTimer::new(device, "endoscope timestamps"),
         }
     }
 
@@ -295,6 +298,7 @@ impl EndoscopeRenderer {
             vessels,
         };
         queue.write_buffer(&self.uniforms, 0, bytemuck::bytes_of(&u));
+        let timestamp_writes = self.timer.as_mut().and_then(crate::ui::gpu_timing::PassTimer::begin);
         let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
             label: Some("endoscope"),
             color_attachments: &[Some(wgpu::RenderPassColorAttachment {
@@ -307,13 +311,17 @@ impl EndoscopeRenderer {
                 },
             })],
             depth_stencil_attachment: None,
-            timestamp_writes: None,
+            timestamp_writes,
             occlusion_query_set: None,
             multiview_mask: None,
         });
         pass.set_pipeline(&self.pipeline);
         pass.set_bind_group(0, &self.bind_group, &[]);
         pass.draw(0..3, 0..1);
+        drop(pass);
+        if let Some(t) = &mut self.timer {
+            t.end(encoder);
+        }
     }
 
     /// Renders and submits (tests, snapshots): [`Self::ensure_target`] and

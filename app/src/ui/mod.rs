@@ -11,6 +11,7 @@ pub mod budget;
 pub mod calibration_window;
 pub mod endoscope;
 pub mod gpu;
+pub mod gpu_timing;
 pub mod homing_window;
 pub mod image_motion;
 pub mod plots;

@@ -48,6 +48,8 @@ pub struct SceneRenderer {
     samples: u32,
     // blit into egui's pass
     blit: Option<Blit>,
+    /// Its pass's GPU time, where the adapter writes timestamps.
+    pub timer: Option<crate::ui::gpu_timing::PassTimer>,
 }
 
 struct Blit {
@@ -222,6 +224,7 @@ impl SceneRenderer {
             targets: None,
             counts: (0, 0, 0, 0),
             blit,
+            timer: crate::ui::gpu_timing::PassTimer::new(device, "scene timestamps"),
         }
     }
 
@@ -334,6 +337,7 @@ impl SceneRenderer {
             scene.lines.len() as u32,
             scene.backdrop.len() as u32,
         );
+        let timestamp_writes = self.timer.as_mut().and_then(crate::ui::gpu_timing::PassTimer::begin);
         let t = self.targets.as_ref().expect("just made");
         let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
             label: Some("scene"),
@@ -363,7 +367,7 @@ impl SceneRenderer {
                 }),
                 stencil_ops: None,
             }),
-            timestamp_writes: None,
+            timestamp_writes,
             occlusion_query_set: None,
             multiview_mask: None,
         });
@@ -385,6 +389,10 @@ impl SceneRenderer {
         if tr > 0 {
             pass.set_pipeline(&self.translucent);
             pass.draw(o..o + tr, 0..1);
+        }
+        drop(pass);
+        if let Some(t) = &mut self.timer {
+            t.end(encoder);
         }
     }
 

@@ -3,6 +3,7 @@
 //! callback's `prepare`, and places it in the panel.
 
 use crate::ui::endoscope::{EndoscopeRenderer, Output, Placement};
+use crate::ui::gpu_timing::CallbackCosts;
 use nalgebra::Isometry3;
 use std::time::Instant;
 
@@ -43,14 +44,28 @@ impl egui_wgpu::CallbackTrait for SimCallback {
         encoder: &mut wgpu::CommandEncoder,
         res: &mut egui_wgpu::CallbackResources,
     ) -> Vec<wgpu::CommandBuffer> {
+        let mut cost = None;
         if let Some(r) = res.get_mut::<EndoscopeRenderer>() {
+            let gpu_ms = r.timer.as_mut().map(|t| {
+                t.collect(_device, queue);
+                t.take_ms()
+            });
+            let mut cpu_ms = None;
             if let Some((phantom, pose, settings, which)) = &self.draw {
                 // the frame budget may have chosen another size: new
                 // images, drawn now (a size changes only with a draw)
+                let began = Instant::now();
                 r.ensure_target(_device, settings);
                 r.encode(queue, encoder, phantom, pose, settings, Output::Image, *which);
+                cpu_ms = Some(began.elapsed().as_secs_f64() * 1e3);
             }
             r.place(queue, &self.placement);
+            cost = Some((gpu_ms, cpu_ms));
+        }
+        if let (Some((gpu_ms, cpu_ms)), Some(c)) = (cost, res.get_mut::<CallbackCosts>()) {
+            c.endoscope.timestamps = gpu_ms.is_some();
+            c.endoscope.gpu_ms.extend(gpu_ms.unwrap_or_default());
+            c.endoscope.cpu_ms.extend(cpu_ms);
         }
         Vec::new()
     }

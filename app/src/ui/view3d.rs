@@ -269,10 +269,24 @@ impl egui_wgpu::CallbackTrait for SceneCallback {
         encoder: &mut wgpu::CommandEncoder,
         res: &mut egui_wgpu::CallbackResources,
     ) -> Vec<wgpu::CommandBuffer> {
-        if let Some(r) = res.get_mut::<SceneRenderer>()
-            && let Some(scene) = &self.scene
-        {
-            r.render(device, queue, encoder, scene, &self.camera, self.size);
+        let mut cost = None;
+        if let Some(r) = res.get_mut::<SceneRenderer>() {
+            let gpu_ms = r.timer.as_mut().map(|t| {
+                t.collect(device, queue);
+                t.take_ms()
+            });
+            let mut cpu_ms = None;
+            if let Some(scene) = &self.scene {
+                let began = std::time::Instant::now();
+                r.render(device, queue, encoder, scene, &self.camera, self.size);
+                cpu_ms = Some(began.elapsed().as_secs_f64() * 1e3);
+            }
+            cost = Some((gpu_ms, cpu_ms));
+        }
+        if let (Some((gpu_ms, cpu_ms)), Some(c)) = (cost, res.get_mut::<crate::ui::gpu_timing::CallbackCosts>()) {
+            c.view3d.timestamps = gpu_ms.is_some();
+            c.view3d.gpu_ms.extend(gpu_ms.unwrap_or_default());
+            c.view3d.cpu_ms.extend(cpu_ms);
         }
         Vec::new()
     }

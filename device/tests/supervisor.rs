@@ -427,3 +427,78 @@ fn a_slow_line_carries_fresh_targets_not_a_queue_of_stale_ones() {
         }
     }
 }
+
+/// A unit that speaks another protocol version: answers every Hello with
+/// version 3 (this console speaks 2), and records what it is sent.
+struct OtherVersion {
+    decoder: dissector_device::protocol::StreamDecoder,
+    replies: Vec<u8>,
+    sent: Vec<dissector_device::protocol::Command>,
+}
+
+impl Transport for OtherVersion {
+    fn send(&mut self, bytes: &[u8]) -> Result<(), LinkError> {
+        use dissector_device::protocol::{Command, Report, encode_report};
+        for f in self.decoder.commands(bytes).into_iter().flatten() {
+            if let Command::Hello { nonce } = f.message {
+                let reply = Report::HelloReply {
+                    protocol_version: dissector_device::protocol::PROTOCOL_VERSION + 1,
+                    serial: "SIM-9999".try_into().unwrap(),
+                    firmware: [9, 0, 0],
+                    boot_id: 77,
+                    nonce,
+                    simulated: true,
+                };
+                self.replies.extend(encode_report(1, 0x5e55, &reply));
+            }
+            self.sent.push(f.message);
+        }
+        Ok(())
+    }
+    fn recv(&mut self, _now_us: u64, buf: &mut Vec<u8>) -> Result<(), LinkError> {
+        buf.append(&mut self.replies);
+        Ok(())
+    }
+    fn describe(&self) -> String {
+        "a unit of protocol version 3".into()
+    }
+}
+
+/// The `Incompatible` fault: a unit of another protocol version is named
+/// with both versions, nothing but Hello is ever sent to it, and the drives
+/// cannot be enabled.
+#[test]
+fn a_unit_of_another_protocol_version_is_refused_and_sent_nothing_but_hello() {
+    let t = OtherVersion {
+        decoder: dissector_device::protocol::StreamDecoder::new(),
+        replies: Vec::new(),
+        sent: Vec::new(),
+    };
+    let mut dev = Device::new(Link::new(t, LinkTiming::default()), Robot::default(), SupervisorConfig::default());
+    let mut now_us = 0;
+    let mut s = dev.snapshot();
+    for _ in 0..300 {
+        now_us += TICK_US;
+        s = dev.tick(now_us, Some(&target()));
+    }
+    let theirs = dissector_device::protocol::PROTOCOL_VERSION + 1;
+    assert_eq!(s.link, LinkState::Incompatible { version: theirs }, "{s:?}");
+    assert!(s.faults.contains(&Fault::Incompatible { version: theirs }), "{:?}", s.faults);
+    let said = Fault::Incompatible { version: theirs }.to_string();
+    assert!(
+        said.contains(&format!("version {theirs}")) && said.contains(&format!("speaks {}", theirs - 1)),
+        "{said}"
+    );
+    assert!(!dev.enable(), "no drives on a unit of another protocol");
+    for _ in 0..100 {
+        now_us += TICK_US;
+        s = dev.tick(now_us, Some(&target()));
+    }
+    assert!(!s.enabled && s.measured.is_none(), "{s:?}");
+    let sent = &dev.link().transport().sent;
+    assert!(sent.len() >= 5, "Hello sent again and again: {}", sent.len());
+    assert!(
+        sent.iter().all(|c| matches!(c, dissector_device::protocol::Command::Hello { .. })),
+        "only Hello: {sent:?}"
+    );
+}

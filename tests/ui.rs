@@ -534,6 +534,9 @@ fn the_3d_view_is_drawn_again_only_when_what_it_shows_changed() {
         .with_size(egui::vec2(1280.0, 800.0))
         .renderer(egui_kittest::wgpu::WgpuTestRenderer::from_render_state(rs))
         .build_eframe(move |cc| ConsoleApp::new(Box::new(control), robot, cc.wgpu_render_state.as_ref()));
+    // the frame budget held: on a loaded machine its wall-clock frame
+    // intervals would change the view's resolution, and so draw it again
+    h.state_mut().hold_resolution_rung(2);
     // drives on, the tube settled where homing left it
     h.run_steps(150);
     let before = h.state().view3d_images();

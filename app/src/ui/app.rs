@@ -51,6 +51,9 @@ pub struct ConsoleApp {
     budget: FrameBudget,
     /// The renderer's state: the paint callbacks' costs are kept in it.
     wgpu: Option<egui_wgpu::RenderState>,
+    /// The budget's rung held where a test put it (the frames' wall-clock
+    /// intervals ignored).
+    resolution_held: bool,
 }
 
 impl ConsoleApp {
@@ -103,6 +106,7 @@ impl ConsoleApp {
             demo,
             budget,
             wgpu: wgpu.cloned(),
+            resolution_held: false,
         }
     }
 
@@ -239,6 +243,7 @@ impl ConsoleApp {
     fn ui_inner(&mut self, ui: &mut egui::Ui) {
         self.frames.push_back(Instant::now());
         if let [.., a, b] = self.frames.make_contiguous()
+            && !self.resolution_held
             && self.budget.frame(b.duration_since(*a).as_secs_f64() * 1e3)
         {
             let r = self.budget.resolution();
@@ -302,6 +307,13 @@ impl ConsoleApp {
 impl ConsoleApp {
     /// Pins the views' resolutions to `rung` of the budget's ladder (the
     /// frame-cost benchmark compares rungs); the budget goes on from there.
+    /// Holds the views' resolutions at `rung` whatever the frames cost
+    /// (tests whose frames' wall-clock pace must not change what is drawn).
+    pub fn hold_resolution_rung(&mut self, rung: usize) {
+        self.set_resolution_rung(rung);
+        self.resolution_held = true;
+    }
+
     pub fn set_resolution_rung(&mut self, rung: usize) {
         self.budget = FrameBudget::new(FRAME_BUDGET_MS, rung);
         let r = self.budget.resolution();

@@ -169,6 +169,14 @@ fn median_p90(v: &mut [f64]) -> Option<(f64, f64)> {
 }
 
 impl Costs {
+    /// One frame's figures: the passes its timer read back (none without
+    /// timestamps), and the CPU time to encode this frame's pass, if drawn.
+    pub fn record(&mut self, gpu_ms: Option<Vec<f64>>, cpu_ms: Option<f64>) {
+        self.timestamps = gpu_ms.is_some();
+        self.gpu_ms.extend(gpu_ms.unwrap_or_default());
+        self.cpu_ms.extend(cpu_ms);
+    }
+
     /// In words, then cleared for the next stretch.
     pub fn summary(&mut self) -> String {
         let n = self.cpu_ms.len();

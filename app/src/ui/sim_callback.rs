@@ -38,7 +38,7 @@ pub(crate) struct SimCallback {
 impl egui_wgpu::CallbackTrait for SimCallback {
     fn prepare(
         &self,
-        _device: &wgpu::Device,
+        device: &wgpu::Device,
         queue: &wgpu::Queue,
         _sd: &egui_wgpu::ScreenDescriptor,
         encoder: &mut wgpu::CommandEncoder,
@@ -47,7 +47,7 @@ impl egui_wgpu::CallbackTrait for SimCallback {
         let mut cost = None;
         if let Some(r) = res.get_mut::<EndoscopeRenderer>() {
             let gpu_ms = r.timer.as_mut().map(|t| {
-                t.collect(_device, queue);
+                t.collect(device, queue);
                 t.take_ms()
             });
             let mut cpu_ms = None;
@@ -55,7 +55,7 @@ impl egui_wgpu::CallbackTrait for SimCallback {
                 // the frame budget may have chosen another size: new
                 // images, drawn now (a size changes only with a draw)
                 let began = Instant::now();
-                r.ensure_target(_device, settings);
+                r.ensure_target(device, settings);
                 r.encode(queue, encoder, phantom, pose, settings, Output::Image, *which);
                 cpu_ms = Some(began.elapsed().as_secs_f64() * 1e3);
             }
@@ -63,9 +63,7 @@ impl egui_wgpu::CallbackTrait for SimCallback {
             cost = Some((gpu_ms, cpu_ms));
         }
         if let (Some((gpu_ms, cpu_ms)), Some(c)) = (cost, res.get_mut::<CallbackCosts>()) {
-            c.endoscope.timestamps = gpu_ms.is_some();
-            c.endoscope.gpu_ms.extend(gpu_ms.unwrap_or_default());
-            c.endoscope.cpu_ms.extend(cpu_ms);
+            c.endoscope.record(gpu_ms, cpu_ms);
         }
         Vec::new()
     }

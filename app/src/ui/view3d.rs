@@ -284,9 +284,7 @@ impl egui_wgpu::CallbackTrait for SceneCallback {
             cost = Some((gpu_ms, cpu_ms));
         }
         if let (Some((gpu_ms, cpu_ms)), Some(c)) = (cost, res.get_mut::<crate::ui::gpu_timing::CallbackCosts>()) {
-            c.view3d.timestamps = gpu_ms.is_some();
-            c.view3d.gpu_ms.extend(gpu_ms.unwrap_or_default());
-            c.view3d.cpu_ms.extend(cpu_ms);
+            c.view3d.record(gpu_ms, cpu_ms);
         }
         Vec::new()
     }

@@ -26,6 +26,35 @@ fn read(path: &Path) -> serde_json::Value {
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
+/// A finished recording, read by the public reader: no error, and its
+/// summary and its messages both count the `written` the console said.
+fn read_finished(path: &Path, written: u64) -> serde_json::Value {
+    let r = read(path);
+    assert!(r["error"].is_null(), "{r}");
+    assert_eq!(
+        r["summary_message_count"].as_u64(),
+        Some(written),
+        "the summary counts every message: {r}"
+    );
+    assert_eq!(count_all(&r["channels"]), written);
+    r
+}
+
+/// The count of the console's "N messages recorded in FILE" line: the
+/// recording was finished and said.
+fn said_recorded(stderr: &str) -> u64 {
+    stderr
+        .lines()
+        .find_map(|l| {
+            l.strip_prefix("dissector-console: ")?
+                .split_once(" messages recorded in ")?
+                .0
+                .parse()
+                .ok()
+        })
+        .unwrap_or_else(|| panic!("the recording was finished and said: {stderr}"))
+}
+
 fn tmp(name: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("dissector-record-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -169,14 +198,7 @@ fn a_session_ended_by_sigterm_finishes_its_recording() {
     assert_eq!(doc["stopped_by_signal"], true, "{doc}");
     assert!(doc["ran_s"].as_f64().unwrap() < 10.0, "{doc}");
     let written = doc["recording"]["messages"].as_u64().expect("the recording was finished");
-    let r = read(&path);
-    assert!(r["error"].is_null(), "{r}");
-    assert_eq!(
-        r["summary_message_count"].as_u64(),
-        Some(written),
-        "the summary counts every message: {r}"
-    );
-    assert_eq!(count_all(&r["channels"]), written);
+    read_finished(&path, written);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -208,16 +230,7 @@ fn a_display_that_vanishes_ends_the_session_with_its_recording_finished() {
     assert!(stdout.contains("exit=1"), "the console exits with 1: {stdout} {stderr}");
     assert!(stderr.contains("the window system failed under the console window"), "{stderr}");
     assert!(!stderr.contains("panicked"), "said in plain words, no panic message: {stderr}");
-    let written: u64 = stderr
-        .lines()
-        .find_map(|l| {
-            l.strip_prefix("dissector-console: ")?
-                .split_once(" messages recorded in ")?
-                .0
-                .parse()
-                .ok()
-        })
-        .unwrap_or_else(|| panic!("the recording was finished: {stderr}"));
+    let written = said_recorded(&stderr);
     let path = std::fs::read_dir(&dir)
         .unwrap()
         .filter_map(Result::ok)
@@ -229,6 +242,84 @@ fn a_display_that_vanishes_ends_the_session_with_its_recording_finished() {
     assert_eq!(r["summary_message_count"].as_u64(), Some(written), "{r}");
     assert!(written > 1000, "the session ran: {written} messages");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The other way a display goes away: inside an Xlib call, where Xlib's
+/// default handler would print its own line and `exit(1)` with the loop
+/// killed mid-tick and the recording unfinished. Made to happen every time:
+/// this test binary, started again under Xvfb as a child, runs a session
+/// (the demo unit's control loop recording, and a second sink held as the
+/// screen's video tap holds one), guarded as the console guards its window,
+/// and calls Xlib until the X server is killed under it. The handler ends
+/// the session: the loop stopped, the recording finished and said, the
+/// console's plain message, exit 1.
+#[cfg(target_os = "linux")]
+#[test]
+fn a_display_lost_inside_an_xlib_call_ends_the_session_with_its_recording_finished() {
+    const CHILD: &str = "DISSECTOR_XLIB_CHILD_DIR";
+    if let Ok(dir) = std::env::var(CHILD) {
+        xlib_session_until_the_display_goes(Path::new(&dir));
+    }
+    let dir = tmp("xlib");
+    let script = format!(
+        "'{}' --exact a_display_lost_inside_an_xlib_call_ends_the_session_with_its_recording_finished \
+         --nocapture --test-threads 1 & P=$!; sleep 3; kill $(cat /tmp/.X${{DISPLAY#:}}-lock); wait $P; echo \"exit=$?\"",
+        std::env::current_exe().unwrap().display()
+    );
+    let out = Command::new("xvfb-run")
+        .args(["-a", "-s", "-screen 0 640x480x24 -nolisten tcp", "sh", "-c", &script])
+        .env(CHILD, &dir)
+        .output()
+        .expect("xvfb-run runs (make test installs it)");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stdout.contains("calling Xlib"), "the child ran its session: {stdout} {stderr}");
+    assert!(stdout.contains("exit=1"), "the session ends with 1: {stdout} {stderr}");
+    assert!(
+        stderr.contains("the window system failed under the console window")
+            && stderr.contains("the connection to the X server was lost (Xlib I/O error)"),
+        "{stderr}"
+    );
+    assert!(
+        !stderr.contains("X connection to"),
+        "Xlib's own line and exit are replaced: {stderr}"
+    );
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    let written = said_recorded(&stderr);
+    let r = read_finished(&dir.join("xlib.mcap"), written);
+    let ticks = r["channels"]["/control/tick"]["count"].as_u64().unwrap_or(0);
+    assert!(ticks > 100, "the loop ran and recorded until the end: {ticks} ticks: {r}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The child of the test above: never returns (the handler exits).
+#[cfg(target_os = "linux")]
+fn xlib_session_until_the_display_goes(dir: &Path) -> ! {
+    use dissector_console::control::controller::{ControlConfig, Controller};
+    use dissector_console::control::realtime;
+    use dissector_console::session::record::{RecordOptions, Recorder};
+    use dissector_console::unit::open::demo_device;
+    use std::sync::{Arc, Mutex};
+    let start = std::time::Instant::now();
+    let recorder = Recorder::start(&dir.join("xlib.mcap"), &[], RecordOptions::new(start)).unwrap();
+    let mut controller = Controller::new(demo_device(dissector_core::Robot::default(), 7), ControlConfig::default(), true);
+    controller.set_recorder(Some(Box::new(recorder.sink())));
+    let _video_tap = recorder.sink();
+    let handle = realtime::spawn(controller, Vec::new(), start);
+    dissector_console::launch::window::guard_session(handle.stopper(), Arc::new(Mutex::new(Some(recorder))));
+    let xlib = x11_dl::xlib::Xlib::open().expect("libX11");
+    #[allow(unsafe_code)]
+    // SAFETY: a display opened, then pinged, from this one thread
+    unsafe {
+        let display = (xlib.XOpenDisplay)(std::ptr::null());
+        assert!(!display.is_null(), "the X server of xvfb-run");
+        println!("calling Xlib");
+        loop {
+            (xlib.XNoOp)(display);
+            (xlib.XSync)(display, 0);
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
 }
 
 /// Damage a lab meets, each made to a finished recording: the replay says

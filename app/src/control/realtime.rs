@@ -32,7 +32,39 @@ pub struct ControlHandle {
     pub start: Instant,
     stop: Arc<AtomicBool>,
     faults: Arc<LoopFaults>,
+    ended: Arc<Ended>,
     thread: Option<std::thread::JoinHandle<()>>,
+}
+
+/// Set when the control thread has ended (its controller, and with it the
+/// unit's connection, dropped).
+#[derive(Default)]
+struct Ended {
+    done: Mutex<bool>,
+    signal: std::sync::Condvar,
+}
+
+/// Stops the control loop from where its handle is out of reach: the
+/// window's handler of a lost X connection, which runs inside the event
+/// loop that owns the handle and never returns to it.
+#[derive(Clone)]
+pub struct LoopStopper {
+    stop: Arc<AtomicBool>,
+    ended: Arc<Ended>,
+}
+
+impl LoopStopper {
+    /// Asks the loop to stop and waits for its thread to end (the unit's
+    /// connection closed, as on any stop: its watchdog stops the drives), at
+    /// most `timeout`. Whether it ended.
+    #[must_use]
+    pub fn stop_and_wait(&self, timeout: Duration) -> bool {
+        self.stop.store(true, Ordering::Relaxed);
+        let Ok(done) = self.ended.done.lock() else {
+            return false;
+        };
+        self.ended.signal.wait_timeout_while(done, timeout, |d| !*d).is_ok_and(|(d, _)| *d)
+    }
 }
 
 /// Where the control thread's page faults are counted: its thread id and
@@ -69,6 +101,14 @@ impl ControlHandle {
             return None;
         }
         Some(platform::thread_page_faults(tid)?.saturating_sub(self.faults.at_start.load(Ordering::Acquire)))
+    }
+    /// What stops this loop without its handle.
+    #[must_use]
+    pub fn stopper(&self) -> LoopStopper {
+        LoopStopper {
+            stop: self.stop.clone(),
+            ended: self.ended.clone(),
+        }
     }
 }
 
@@ -242,7 +282,8 @@ pub fn spawn(mut controller: Controller, pollers: Vec<Box<dyn InputPoller>>, sta
     let shared: SharedSnapshot = Arc::new(Mutex::new(None));
     let stop = Arc::new(AtomicBool::new(false));
     let faults = Arc::new(LoopFaults::default());
-    let (shared2, stop2, faults2) = (shared.clone(), stop.clone(), faults.clone());
+    let ended = Arc::new(Ended::default());
+    let (shared2, stop2, faults2, ended2) = (shared.clone(), stop.clone(), faults.clone(), ended.clone());
     let period = Duration::from_secs_f64(1.0 / controller.rate_hz().max(1.0));
     let thread = std::thread::Builder::new()
         .name("control".into())
@@ -271,6 +312,11 @@ pub fn spawn(mut controller: Controller, pollers: Vec<Box<dyn InputPoller>>, sta
                     std::thread::sleep(next - now);
                 }
             }
+            drop(running);
+            if let Ok(mut done) = ended2.done.lock() {
+                *done = true;
+                ended2.signal.notify_all();
+            }
         })
         .expect("spawn the control thread");
     ControlHandle {
@@ -279,6 +325,7 @@ pub fn spawn(mut controller: Controller, pollers: Vec<Box<dyn InputPoller>>, sta
         start,
         stop,
         faults,
+        ended,
         thread: Some(thread),
     }
 }

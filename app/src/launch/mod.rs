@@ -3,4 +3,5 @@
 //! wires the control loop's thread, its inputs, the recorder and the screen
 //! together; everything below it imports none of that.
 
+pub mod display_lost;
 pub mod window;

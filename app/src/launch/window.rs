@@ -11,6 +11,7 @@ use crate::control::controller::{ControlConfig, Controller};
 use crate::control::realtime;
 use crate::input::gamepad::gamepad_poller;
 use crate::input::joystick::joystick_poller;
+use crate::launch::display_lost;
 use crate::platform::keep_off_control_cpu;
 use crate::session::record::{RecordOptions, Recorder, file_name};
 use crate::session::replay::{Recording, ReplayControl};
@@ -21,8 +22,8 @@ use crate::unit::open::{DEMO_SERIAL, open_device};
 use crate::video::feed::Clock;
 use dissector_core::Robot;
 use std::process::ExitCode;
-use std::sync::Arc;
-use std::time::Instant;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 pub struct Options {
     /// The device: demo mode (the simulated unit) when its transport is `Sim`.
@@ -51,6 +52,7 @@ pub fn run_replay(path: &std::path::Path) -> ExitCode {
         dithering: false,
         ..eframe::NativeOptions::default()
     };
+    display_lost::guard_xlib();
     let stop = StopRequest::install();
     let result = run_window(
         native,
@@ -137,10 +139,7 @@ pub fn window_exit(result: Result<(), WindowEnd>) -> ExitCode {
             ExitCode::from(1)
         }
         Err(WindowEnd::Failed(what)) => {
-            eprintln!(
-                "dissector-console: the window system failed under the console window (the display went away?); \
-                 the control loop was stopped. Details: {what}"
-            );
+            eprintln!("{}", display_lost::lost_display_message(&what));
             ExitCode::from(1)
         }
     }
@@ -256,6 +255,11 @@ pub fn run(opts: Options) -> ExitCode {
         },
         ..eframe::NativeOptions::default()
     };
+    // A display lost inside an Xlib call ends the session from Xlib's
+    // handler (`display_lost`), which never returns to the window: it
+    // stops the loop and finishes the recording itself.
+    let recorder = Arc::new(Mutex::new(recorder));
+    guard_session(handle.stopper(), recorder.clone());
     let stop = StopRequest::install();
     let result = run_window(
         native,
@@ -274,18 +278,37 @@ pub fn run(opts: Options) -> ExitCode {
             Ok(Box::new(app))
         }),
     );
-    if let Some(r) = recorder {
-        let path = r.path().display().to_string();
-        let done = r.finish();
-        match done.failure {
-            None => eprintln!("dissector-console: {} messages recorded in {path}", done.messages),
-            Some(why) => eprintln!(
-                "dissector-console: the recording {path} failed: {why}; {} messages were written before, {} records were not",
-                done.messages, done.dropped
-            ),
-        }
-    }
+    // ended here, not by the handler
+    drop(display_lost::take_ending());
+    finish_recording(&recorder);
     window_exit(result)
+}
+
+/// Guards a running session against a display lost inside an Xlib call:
+/// the ending stops the loop (at most 2 s), then finishes the recording
+/// and says so, as the window's normal end does.
+pub fn guard_session(stopper: realtime::LoopStopper, recorder: Arc<Mutex<Option<Recorder>>>) {
+    display_lost::on_display_lost(move || {
+        let _ = stopper.stop_and_wait(Duration::from_secs(2));
+        finish_recording(&recorder);
+    });
+    display_lost::guard_xlib();
+}
+
+/// Finishes the session's recording, once, and says how it went.
+pub fn finish_recording(recorder: &Mutex<Option<Recorder>>) {
+    let Some(r) = recorder.lock().ok().and_then(|mut r| r.take()) else {
+        return;
+    };
+    let path = r.path().display().to_string();
+    let done = r.finish();
+    match done.failure {
+        None => eprintln!("dissector-console: {} messages recorded in {path}", done.messages),
+        Some(why) => eprintln!(
+            "dissector-console: the recording {path} failed: {why}; {} messages were written before, {} records were not",
+            done.messages, done.dropped
+        ),
+    }
 }
 
 /// egui's own device set-up, asking also for timestamp queries where the

@@ -13,7 +13,7 @@ use crate::session::failure::{DiskProbe, FillingFile, seal, write_failure};
 use std::io::{BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
 use std::time::{Duration, Instant};
 
@@ -77,6 +77,9 @@ impl RecordSink for ChannelSink {
 pub struct Recorder {
     sink: Option<ChannelSink>,
     thread: Option<std::thread::JoinHandle<RecordSummary>>,
+    /// Set by [`Recorder::finish`]: the file ends once what was handed over
+    /// is written, even while a sink is still held somewhere.
+    closing: Arc<AtomicBool>,
     path: PathBuf,
 }
 
@@ -288,6 +291,8 @@ impl Recorder {
         let dropped = Arc::new(AtomicU64::new(0));
         let notice: Arc<std::sync::Mutex<Option<String>>> = Arc::default();
         let (note, where_, dropped_here) = (notice.clone(), path.to_owned(), dropped.clone());
+        let closing = Arc::new(AtomicBool::new(false));
+        let closing_here = closing.clone();
         let say = move |text: String| {
             if let Ok(mut n) = note.lock() {
                 *n = Some(text);
@@ -364,8 +369,12 @@ impl Recorder {
                                 }
                                 out.messages += 1;
                             }
-                            Err(std::sync::mpsc::TryRecvError::Empty) => break,
-                            Err(std::sync::mpsc::TryRecvError::Disconnected) => {
+                            // every sender gone, or finish asked for with
+                            // some still held (a display lost under the
+                            // window, whose video tap outlives the loop):
+                            // what was handed over is written, then the end
+                            Err(std::sync::mpsc::TryRecvError::Empty) if !closing_here.load(Ordering::Acquire) => break,
+                            Err(std::sync::mpsc::TryRecvError::Empty | std::sync::mpsc::TryRecvError::Disconnected) => {
                                 match w.finish() {
                                     Ok(_) => out.finished = true,
                                     Err(e) => {
@@ -407,6 +416,7 @@ impl Recorder {
         Ok(Self {
             sink: Some(ChannelSink { tx, dropped, notice }),
             thread: Some(thread),
+            closing,
             path: path.to_owned(),
         })
     }
@@ -427,6 +437,7 @@ impl Recorder {
     /// recorder did.
     #[must_use]
     pub fn finish(mut self) -> RecordSummary {
+        self.closing.store(true, Ordering::Release);
         let dropped = self.sink.take().map(|s| s.dropped);
         let mut out = self.thread.take().map_or_else(RecordSummary::default, |t| {
             t.join().unwrap_or_else(|_| RecordSummary {
@@ -442,6 +453,7 @@ impl Recorder {
 impl Drop for Recorder {
     fn drop(&mut self) {
         self.sink = None;
+        self.closing.store(true, Ordering::Release);
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
@@ -533,6 +545,33 @@ mod tests {
         assert_eq!(done.dropped, 1);
         let back = read_messages(&path).unwrap();
         assert_eq!(back.len(), 10, "every record before the stop is in the finished file");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A display lost under the window ends the session while the screen's
+    /// video tap still holds a sink: the recording ends anyway, with every
+    /// record handed over before, and what comes after is counted dropped.
+    #[test]
+    fn finishing_with_a_sink_still_held_ends_the_file_with_what_was_handed_over() {
+        let dir = std::env::temp_dir().join(format!("dissector-held-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("held.mcap");
+        let r = Recorder::start(&path, &[], RecordOptions::new(Instant::now())).unwrap();
+        let held = r.sink();
+        for k in 0..25 {
+            held.emit(log(k));
+        }
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || tx.send(r.finish()));
+        let done = rx
+            .recv_timeout(Duration::from_secs(10))
+            .expect("finish returns while a sink is held");
+        assert!(done.finished && done.failure.is_none(), "{done:?}");
+        assert_eq!(done.messages, 25);
+        held.emit(log(99));
+        assert_eq!(held.dropped(), 1, "after the end: counted, not written");
+        assert_eq!(read_messages(&path).unwrap().len(), 25);
         let _ = std::fs::remove_dir_all(&dir);
     }
 

@@ -41,9 +41,24 @@ fn headless_calibration_reports_recovered_beside_true_offsets() {
     for e in r["translation_origin_error_mm"].as_array().unwrap() {
         assert!(e.as_f64().unwrap().abs() < 0.01, "{r}");
     }
-    for e in r["rotation_zero_error_deg"].as_array().unwrap() {
-        assert!(e.as_f64().unwrap().abs() < 0.1, "{r}");
+    // the operator is a person's eye drawn from the seed: the rotation and
+    // bend zeros are where that operator put them, which the report says
+    // beside them (the wizard cannot see the mark better than its operator;
+    // its verification refuses a zero beyond 3° of the magnet's key)
+    assert_eq!(r["operator_eye"]["from"], "seeded", "{r}");
+    for (key, eye) in [("rotation_zero_error_deg", "turn_deg"), ("bend_zero_error_deg", "bend_deg")] {
+        for (got, put) in r[key].as_array().unwrap().iter().zip(r["operator_eye"][eye].as_array().unwrap()) {
+            assert!((got.as_f64().unwrap() - put.as_f64().unwrap()).abs() < 0.05, "{key}: {r}");
+        }
     }
+    assert!(
+        r["operator_eye"]["turn_deg"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|t| t.as_f64().unwrap().abs() > 0.1),
+        "a person's misjudgement, not an exact eye: {r}"
+    );
     let motors = r["motors"].as_array().unwrap();
     assert_eq!(motors.len(), 6);
     for m in motors {

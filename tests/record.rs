@@ -90,13 +90,15 @@ fn a_headless_demo_recording_reads_back_with_every_channel() {
         assert!(ch[topic]["count"].as_u64().unwrap() > 0, "{topic}");
     }
     assert_eq!(r["schemas"]["dissector.ControlTick"], "jsonschema");
-    // a tick a millisecond from the start: homing, then two seconds
+    // Every tick the loop ran is in the file: at least as many as the loop
+    // had counted at its last snapshot (it ran a few more after), and the
+    // recorder dropped none. (The loop's rate is the real-time check's
+    // business, `make rtcheck`, not a count against the wall clock here.)
     let ticks = ch["/control/tick"]["count"].as_u64().unwrap();
-    let ran_ms = doc["ran_s"].as_f64().unwrap() * 1000.0;
-    assert!(
-        (ticks as f64) > 0.75 * ran_ms && (ticks as f64) < 1.05 * ran_ms,
-        "{ticks} ticks in {ran_ms} ms"
-    );
+    let loop_ticks = doc["ticks"].as_u64().expect("the loop's tick count");
+    assert!(loop_ticks > 1000, "the loop ran: {doc}");
+    assert!(ticks >= loop_ticks, "{ticks} ticks recorded, {loop_ticks} run");
+    assert_eq!(doc["recording"]["dropped"], 0, "{doc}");
     assert_eq!(
         doc["recording"]["messages"].as_u64().unwrap(),
         count_all(ch),

@@ -6,7 +6,7 @@
 //! with a wide offset search, with a 1e6 mm glitch in the tracker (reported
 //! as an outlier, left out), and with the tracker's times in Unix time. A
 //! tracker over a tenth of the session is refused, and so is a damaged
-//! recording unless `--allow-damaged`.
+//! recording, or one cut short by a kill, unless `--allow-damaged`.
 
 #[path = "support/mcap_bytes.rs"]
 mod mcap_bytes;
@@ -56,7 +56,12 @@ fn base_from_tracker() -> Isometry3<f64> {
 /// (0..1), in the tracker's frame, its clock shifted by [`SHIFT_S`] plus
 /// `clock_s`, with noise; `edit` may change a line.
 fn tracker_csv(name: &str, from: f64, to: f64, clock_s: f64, edit: impl Fn(usize, String) -> String) -> PathBuf {
-    let model: Vec<TimedPoint> = model_track(recording(), &Robot::default()).unwrap().points;
+    tracker_csv_of(recording(), name, from, to, clock_s, edit)
+}
+
+/// [`tracker_csv`] of another recording.
+fn tracker_csv_of(rec: &Path, name: &str, from: f64, to: f64, clock_s: f64, edit: impl Fn(usize, String) -> String) -> PathBuf {
+    let model: Vec<TimedPoint> = model_track(rec, &Robot::default()).unwrap().points;
     let (first, last) = (model[0].t_s + 0.5, model.last().unwrap().t_s - 0.5);
     let (t0, t1) = (first + from * (last - first), first + to * (last - first));
     let mut rng = 11u64;
@@ -87,9 +92,14 @@ fn tracker_csv(name: &str, from: f64, to: f64, clock_s: f64, edit: impl Fn(usize
 /// `validate` of the shared recording against `tracker` with `extra`
 /// arguments: (exit code, JSON report, stderr).
 fn validate(tracker: &Path, extra: &[&str]) -> (Option<i32>, serde_json::Value, String) {
+    validate_of(recording(), tracker, extra)
+}
+
+/// [`validate`] of another recording.
+fn validate_of(rec: &Path, tracker: &Path, extra: &[&str]) -> (Option<i32>, serde_json::Value, String) {
     let out = Command::new(bin())
         .args(["validate", "--recording"])
-        .arg(recording())
+        .arg(rec)
         .arg("--tracker")
         .arg(tracker)
         .args(extra)
@@ -212,18 +222,7 @@ fn a_damaged_recording_is_refused_unless_allowed_and_its_loss_reported() {
     }
     let damaged = dir().join("damaged.mcap");
     std::fs::write(&damaged, &bytes).unwrap();
-    let run = |extra: &[&str]| {
-        let out = Command::new(bin())
-            .args(["validate", "--recording"])
-            .arg(&damaged)
-            .arg("--tracker")
-            .arg(&tracker)
-            .args(extra)
-            .output()
-            .unwrap();
-        let doc: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null);
-        (out.status.code(), doc, String::from_utf8_lossy(&out.stderr).into_owned())
-    };
+    let run = |extra: &[&str]| validate_of(&damaged, &tracker, extra);
     let (code, r, err) = run(&[]);
     assert_eq!(code, Some(1), "{r} {err}");
     assert!(err.contains("damaged") && err.contains("--allow-damaged"), "{err}");
@@ -235,4 +234,49 @@ fn a_damaged_recording_is_refused_unless_allowed_and_its_loss_reported() {
     // what could be read is right
     let expected = SIGMA_MM * 3f64.sqrt();
     assert!((r["rmse_mm"].as_f64().unwrap() - expected).abs() < 0.15 * expected, "{r}");
+}
+
+/// A session killed (SIGKILL: no footer, no summary) is still a session:
+/// `validate` refuses it as cut short unless `--allow-damaged`, then
+/// validates what was flushed, at the injected noise; the replay loads it,
+/// saying it was cut short, with every tick the reader finds.
+#[test]
+fn a_recording_cut_by_a_kill_is_validated_and_replayed() {
+    use dissector_console::session::read::read_recording;
+    use dissector_console::session::replay::Recording;
+    let cut = dir().join("killed.mcap");
+    let _ = std::fs::remove_file(&cut);
+    let mut child = Command::new(bin())
+        .args(["demo", "--headless", "--seconds", "60", "--record"])
+        .arg(&cut)
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // past homing (about 4 s), into the motion
+    std::thread::sleep(std::time::Duration::from_secs(9));
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let file = read_recording(&cut).unwrap();
+    assert!(file.damage.cut_short, "{:?}", file.damage);
+    let tracker = tracker_csv_of(&cut, "for-killed.csv", 0.0, 1.0, 0.0, |_, l| l);
+    let (code, r, err) = validate_of(&cut, &tracker, &[]);
+    assert_eq!(code, Some(1), "{r} {err}");
+    assert!(err.contains("--allow-damaged"), "{err}");
+    assert_eq!(r["recording"]["damaged"], true, "{r}");
+    let (code, r, err) = validate_of(&cut, &tracker, &["--allow-damaged"]);
+    assert_eq!(code, Some(0), "{err}");
+    assert_recovered(&r, 0.0);
+    // the replay: every tick read from where the unit first answered (the
+    // replay starts there), the loss said
+    let rec = Recording::load(&cut).unwrap();
+    let ticks = file
+        .messages
+        .iter()
+        .filter(|m| m.0 == "/control/tick")
+        .skip_while(|m| m.2["commanded"].is_null() && m.2["measured"].is_null())
+        .count();
+    assert_eq!(rec.ticks.len(), ticks);
+    assert!(ticks > 3000, "{ticks} ticks before the kill");
+    let said = rec.damage.expect("the replay says the loss");
+    assert!(said.contains("cut short"), "{said}");
 }

@@ -99,10 +99,22 @@ fn a_stalled_source_is_reported_and_never_blocks_the_reader() {
     assert_eq!(f.message(), None, "streaming: no message");
     // the source now blocks; time passes on the console's clock
     t.fetch_add(1_500_000, Ordering::SeqCst);
-    let began = Instant::now();
-    let m = f.message().expect("a stall message");
-    let latest = f.latest();
-    assert!(began.elapsed() < Duration::from_millis(100), "the reader did not wait");
+    // The reader's calls return while the source is still blocked: the
+    // source gets its next step only after them, so a reader that waited
+    // on it would never return. The deadline turns that hang into a
+    // failure; it measures no speed.
+    let f = Arc::new(f);
+    let reader = std::thread::spawn({
+        let f = f.clone();
+        move || (f.message(), f.latest())
+    });
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !reader.is_finished() {
+        assert!(Instant::now() < deadline, "the reader waits on the blocked source");
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let (m, latest) = reader.join().unwrap();
+    let m = m.expect("a stall message");
     assert!(m.contains("no new image for 1.5 s") && m.contains("robot is not affected"), "{m}");
     assert_eq!(latest.unwrap().seq, 1, "the last frame stays on screen");
     // a new frame clears it

@@ -160,15 +160,41 @@ mod tests {
     #[cfg(target_os = "linux")]
     #[test]
     fn a_threads_page_faults_are_read_and_count_memory_touched_for_the_first_time() {
+        const PAGE: usize = 4096;
+        const PAGES: usize = 1024;
+        const LEN: usize = PAGES * PAGE;
+        use rustix::mm::{Advice, MapFlags, ProtFlags};
+        // 4 MiB mapped fresh (not from the allocator, which may hand back
+        // memory touched before) and kept from huge pages, so that each
+        // 4 KiB page written is one first-touch fault whatever the
+        // system's THP setting
+        #[allow(unsafe_code)]
+        // SAFETY: a new private anonymous mapping, used only below
+        let block = unsafe { rustix::mm::mmap_anonymous(std::ptr::null_mut(), LEN, ProtFlags::READ | ProtFlags::WRITE, MapFlags::PRIVATE) }
+            .expect("mmap")
+            .cast::<u8>();
+        #[allow(unsafe_code)]
+        // SAFETY: the whole mapping; advice only
+        unsafe { rustix::mm::madvise(block.cast(), LEN, Advice::LinuxNoHugepage) }.expect("madvise");
         let tid = thread_id();
         let before = thread_page_faults(tid).expect("read from /proc");
-        // 4 MiB, filled: a fresh mapping (the test's allocator maps
-        // allocations this large), 1024 pages of 4 KiB touched
-        let block = vec![1u8; 4 << 20];
-        std::hint::black_box(&block);
+        for k in 0..PAGES {
+            #[allow(unsafe_code)]
+            // SAFETY: inside the mapping
+            unsafe {
+                block.add(k * PAGE).write_volatile(1);
+            }
+        }
         let after = thread_page_faults(tid).unwrap();
-        eprintln!("page faults {before} -> {after}");
-        assert!(after >= before + 2, "{before} -> {after}");
+        #[allow(unsafe_code)]
+        // SAFETY: the mapping made above, no longer used
+        unsafe { rustix::mm::munmap(block.cast(), LEN) }.expect("munmap");
+        eprintln!("page faults {before} -> {after} for {PAGES} pages touched");
+        let taken = after - before;
+        assert!(
+            (PAGES as u64..=PAGES as u64 + 64).contains(&taken),
+            "{taken} page faults for {PAGES} pages touched once"
+        );
         assert_eq!(thread_page_faults(0), None, "no thread 0");
     }
 }

@@ -11,6 +11,18 @@ fn robot() -> Robot {
     Robot::default()
 }
 
+/// Joints from six values in joint order, the nested rule applied.
+fn in_force((q_p_mm, d_p_mm, phi_p_rad, q_d_mm, d_d_mm, phi_d_rad): (f64, f64, f64, f64, f64, f64)) -> Joints {
+    robot().in_force(&Joints {
+        q_p_mm,
+        d_p_mm,
+        phi_p_rad,
+        q_d_mm,
+        d_d_mm,
+        phi_d_rad,
+    })
+}
+
 /// In-range joints, the nested rule applied.
 fn joints() -> impl Strategy<Value = Joints> {
     let r = robot().joints;
@@ -22,16 +34,30 @@ fn joints() -> impl Strategy<Value = Joints> {
         r.d_d_mm.min..=r.d_d_mm.max,
         r.phi_d_rad.min..=r.phi_d_rad.max,
     )
-        .prop_map(|(q_p_mm, d_p_mm, phi_p_rad, q_d_mm, d_d_mm, phi_d_rad)| {
-            robot().in_force(&Joints {
-                q_p_mm,
-                d_p_mm,
-                phi_p_rad,
-                q_d_mm,
-                d_d_mm,
-                phi_d_rad,
-            })
-        })
+        .prop_map(in_force)
+}
+
+/// In-range joints with both segments bent by at least 0.1 rad, every joint
+/// a tenth of its range from its ends and `q_d` 0.5 mm from the nested
+/// boundary: where a small target step has one small joint step.
+fn bent_joints() -> impl Strategy<Value = Joints> {
+    let r = robot();
+    let inner = |lo: f64, hi: f64| {
+        let m = 0.1 * (hi - lo);
+        (lo + m)..=(hi - m)
+    };
+    let rj = r.joints;
+    let pull =
+        |seg: &dissector_core::config::Segment, range: dissector_core::Range| seg.pull_from_theta(0.1).max(range.min)..=(0.9 * range.max);
+    (
+        inner(rj.q_p_mm.min, rj.q_p_mm.max),
+        pull(&r.proximal, rj.d_p_mm),
+        inner(rj.phi_p_rad.min, rj.phi_p_rad.max),
+        prop_oneof![rj.q_d_mm.min * 0.9..=-0.5, 0.5..=rj.q_d_mm.max * 0.9],
+        pull(&r.distal, rj.d_d_mm),
+        inner(rj.phi_d_rad.min, rj.phi_d_rad.max),
+    )
+        .prop_map(in_force)
 }
 
 proptest! {
@@ -169,24 +195,36 @@ proptest! {
     }
 
     #[test]
-    fn warm_small_steps_give_small_joint_steps(j in joints(), d in prop::array::uniform3(-0.01..0.01f64)) {
-        // A target moved by at most 0.017 mm, solved from the configuration that
-        // reached the first one: the joints move a little, not to another branch.
+    fn warm_small_steps_give_small_joint_steps(j in bent_joints(), d in prop::array::uniform3(-0.01..0.01f64)) {
+        // A target moved by at most 0.017 mm, solved from the configuration
+        // that reached the first one (a control tick): the joints move by
+        // about the least step that moves the tip so, not to another branch.
+        // "Least" in the solver's own scaling (Marquardt's: each joint by the
+        // tip motion per unit of it), where the linearised problem's
+        // minimum-norm step is the one Gauss-Newton tends to.
         let r = robot();
         let ik = IkSolver::new(&r);
+        let theta_p = r.proximal.theta_from_pull(j.d_p_mm);
+        let theta_d = if j.is_nested() { theta_p } else { r.distal.theta_from_pull(j.d_d_mm) };
+        prop_assert!(theta_p.min(theta_d) >= 0.1, "bent, as generated: {j:?}");
         let f = r.forward(&j);
-        let t0 = IkTarget { tip_in_base: f.tip_in_base(), z_in_base: None };
-        let s0 = ik.solve(&t0, Some(&j));
-        let t1 = IkTarget { tip_in_base: f.tip_in_base() + nalgebra::Vector3::from(d), z_in_base: None };
-        let s1 = ik.solve(&t1, Some(&s0.joints));
-        if s1.status == IkStatus::Converged {
-            let w = Vector6::new(1.0, 1.0, 10.0, 1.0, 1.0, 10.0);
-            let step = (s1.joints.to_vector() - s0.joints.to_vector()).component_mul(&w).amax();
-            let theta_min = r.proximal.theta_from_pull(j.d_p_mm).min(if j.is_nested() { 1.0 } else { r.distal.theta_from_pull(j.d_d_mm) });
-            // near a straight segment phi is free to turn; elsewhere the step is small
-            if theta_min > 0.05 {
-                prop_assert!(step < 1.0, "joint step {} for a target step of {:?}: {:?} -> {:?}", step, d, s0.joints, s1.joints);
-            }
-        }
+        let step_mm = nalgebra::Vector3::from(d);
+        let t1 = IkTarget { tip_in_base: f.tip_in_base() + step_mm, z_in_base: None };
+        let s1 = ik.solve(&t1, Some(&j));
+        prop_assert_eq!(s1.status, IkStatus::Converged, "{:?}", s1);
+        prop_assert_eq!(s1.joints.is_nested(), j.is_nested(), "the same branch");
+        let (_, _, jac) = r.forward_with_jacobian(&j);
+        let jp = jac.fixed_rows::<3>(0).into_owned();
+        let scale = Vector6::from_fn(|i, _| jp.column(i).norm());
+        let scaled = nalgebra::Matrix3x6::from_fn(|row, c| if scale[c] > 1e-12 { jp[(row, c)] / scale[c] } else { 0.0 });
+        let least = scaled.pseudo_inverse(1e-12).expect("an SVD") * step_mm;
+        let taken = (s1.joints.to_vector() - j.to_vector()).component_mul(&scale);
+        // the solve stops within its tolerance of the target: the step may
+        // differ by what moves the tip that much
+        let slack = 3.0 * r.ik.position_tolerance_mm;
+        prop_assert!(
+            taken.norm() <= 1.1 * least.norm() + slack,
+            "a step of {:.4} (least {:.4}) for a target step of {:?}: {:?} -> {:?}", taken.norm(), least.norm(), d, j, s1.joints
+        );
     }
 }

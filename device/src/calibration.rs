@@ -1236,13 +1236,64 @@ fn capitalise(s: &str) -> String {
     c.next().map(|f| f.to_uppercase().chain(c).collect()).unwrap_or_default()
 }
 
+/// How a person at the handle misjudges the zero step's alignment: the
+/// bending plane turned off the handle mark, and a bend left in a segment
+/// they call straight, each per segment (proximal, distal), degrees.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OperatorEye {
+    pub turn_deg: [f64; 2],
+    pub bend_deg: [f64; 2],
+}
+
+impl OperatorEye {
+    /// The spread of a person's turn onto the handle mark, one standard
+    /// deviation: a line on the tube's handle against a printed mark, read
+    /// by eye from about 30 cm, is off by about a degree.
+    pub const TURN_SD_DEG: f64 = 1.0;
+    /// The spread of the bend a person calls straight, looking along the
+    /// segment in the endoscope view: about half a degree.
+    pub const BEND_SD_DEG: f64 = 0.5;
+
+    /// An operator who sees the mark and the straight tube exactly.
+    pub const EXACT: Self = Self {
+        turn_deg: [0.0; 2],
+        bend_deg: [0.0; 2],
+    };
+
+    /// A person's misjudgement, drawn from `seed`: each value normal with
+    /// the stated spread, at most three spreads (a person who misjudges more
+    /// is not aligning at all).
+    #[must_use]
+    pub fn seeded(seed: u64) -> Self {
+        let mut rng = fastrand::Rng::with_seed(seed ^ 0x0e7e_0000);
+        let mut normal = |sd: f64| {
+            // Box-Muller; u1 in (0, 1]
+            let (u1, u2) = (1.0 - rng.f64(), rng.f64());
+            let z = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+            z.clamp(-3.0, 3.0) * sd
+        };
+        let turn_deg = [normal(Self::TURN_SD_DEG), normal(Self::TURN_SD_DEG)];
+        let bend_deg = [normal(Self::BEND_SD_DEG), normal(Self::BEND_SD_DEG)];
+        Self { turn_deg, bend_deg }
+    }
+
+    /// The mark misjudged by `turn_deg`, the segments seen straight.
+    #[must_use]
+    pub fn turned(turn_deg: [f64; 2]) -> Self {
+        Self {
+            turn_deg,
+            bend_deg: [0.0; 2],
+        }
+    }
+}
+
 /// The operator of a simulated unit, for headless runs and tests: in the
-/// zero step it looks at the tube (the simulator's true gear outputs) and
-/// straightens it and turns it onto the mark, to within its eye's error
-/// `eye_deg` (a fixed, small misjudgement of the mark), then confirms.
+/// zero step it looks at the tube (the simulator's true gear outputs),
+/// bends it until it looks straight and turns it until it looks on the
+/// mark, each to within its eye's misjudgement `eye`, then confirms.
 /// Returns the next action, or `None` while a jog is still moving.
 #[must_use]
-pub fn simulated_operator(w: &Wizard, unit: &crate::sim::SimUnit, eye_deg: [f64; 2]) -> Option<Action> {
+pub fn simulated_operator(w: &Wizard, unit: &crate::sim::SimUnit, eye: &OperatorEye) -> Option<Action> {
     if *w.status() != Status::Operator || !w.settled() {
         return None;
     }
@@ -1254,10 +1305,12 @@ pub fn simulated_operator(w: &Wizard, unit: &crate::sim::SimUnit, eye_deg: [f64;
     let out = |m: usize| truth.direction[m] * (unit.output_position_counts(m) - truth.zero_counts[m]) / w.g(m);
     let turn_deg = out(spline) / cpt * 360.0;
     let bend_mm = (out(thread) - out(spline)) / cpt * w.thread_pitch(s);
-    if bend_mm.abs() > 0.0005 {
-        return Some(Action::Bend(-bend_mm));
+    let segment = if s == 0 { &w.robot.proximal } else { &w.robot.distal };
+    let seen_straight_mm = segment.pull_from_theta(eye.bend_deg[s].to_radians());
+    if (bend_mm - seen_straight_mm).abs() > 0.0005 {
+        return Some(Action::Bend(seen_straight_mm - bend_mm));
     }
-    let aim = eye_deg[s];
+    let aim = eye.turn_deg[s];
     if (turn_deg - aim).abs() > 0.01 {
         return Some(Action::Turn(aim - turn_deg));
     }

@@ -199,6 +199,11 @@ pub enum UnitFault {
     SilentSlip(usize),
     /// The magnet is too weak (low magnitude, COMP high).
     WeakMagnet(usize),
+    /// The magnet is too close to its sensor (high magnitude, COMP low).
+    StrongMagnet(usize),
+    /// A lead axis' hall input is this many times noisier than designed (a
+    /// loose connector, a motor's interference).
+    NoisyHall(usize, f64),
     /// The gear train turns its output against the motor (a reversed
     /// motor direction): calibration must find it.
     ReversedEncoder(usize),
@@ -483,6 +488,8 @@ impl SimUnit {
                 self.sim.unit.set_slip_check(m % 6, false);
             }
             UnitFault::WeakMagnet(m) => set(self, m, |f| f.weak_magnet = true),
+            UnitFault::StrongMagnet(m) => set(self, m, |f| f.strong_magnet = true),
+            UnitFault::NoisyHall(a, gain) => self.sim.plant.get_mut().hall_noise_gain[a % 2] = gain,
             UnitFault::ReversedEncoder(m) => {
                 // a different gear train: the zero moves with it
                 let m = m % 6;

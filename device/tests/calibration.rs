@@ -7,7 +7,7 @@
 
 use dissector_core::Robot;
 use dissector_core::calibration::{CalibrationFile, MAGNET_CPT, angle_between};
-use dissector_device::calibration::{Action, Status, StepId, Wizard, WizardConfig, simulated_operator};
+use dissector_device::calibration::{Action, OperatorEye, Status, StepId, Wizard, WizardConfig, simulated_operator};
 use dissector_device::link::{Link, LinkTiming, SimTransport};
 use dissector_device::sim::{SimUnit, UnitFault};
 use dissector_device::supervisor::{Device, SupervisorConfig};
@@ -47,12 +47,12 @@ impl Run {
     }
 
     /// Until done or failed (or 200 s of simulated time), the simulated
-    /// operator aligning with the eye errors given.
-    fn run(&mut self, eye_deg: [f64; 2]) -> Status {
+    /// operator aligning with the misjudgement given.
+    fn run(&mut self, eye: OperatorEye) -> Status {
         for _ in 0..200_000 {
             self.now_us += 1000;
             self.wizard.tick(self.now_us, &mut self.dev);
-            if let Some(a) = simulated_operator(&self.wizard, self.unit(), eye_deg) {
+            if let Some(a) = simulated_operator(&self.wizard, self.unit(), &eye) {
                 self.wizard.act(a);
             }
             if self.wizard.view().step < StepId::Verify {
@@ -89,27 +89,51 @@ fn errors(c: &CalibrationFile, unit: &SimUnit) -> ([f64; 2], [f64; 2], [f64; 2])
     )
 }
 
+/// Seeded units aligned by seeded people (`OperatorEye::seeded`: the mark
+/// misjudged by about 1°, a bend of about 0.5° left). What the wizard
+/// measures itself (the translation origins at the hall peaks, the gear
+/// ratios, the directions) is checked against the simulator's truth; what
+/// the operator sets (rotation and bend zeros) can only be where the
+/// operator put it: the file holds the pose the operator confirmed, to the
+/// jog's resolution, and the verification passes because each spline zero
+/// lies within 3° of its magnet's keyed angle.
 #[test]
 fn the_wizard_recovers_hidden_origins_and_zeros_of_seeded_units() {
-    for (seed, eye) in [(1, [0.02, -0.03]), (2, [-0.01, 0.0]), (3, [0.03, 0.025]), (4, [0.0, -0.02])] {
+    let mut worst_turn: f64 = 0.0;
+    for seed in 1..=4 {
+        let eye = OperatorEye::seeded(seed);
         let mut run = Run::new(seed, None);
         let status = run.run(eye);
-        assert_eq!(status, Status::Done, "seed {seed}: {:?}", run.wizard.view().results);
+        assert_eq!(status, Status::Done, "seed {seed}, {eye:?}: {:?}", run.wizard.view().results);
         let cal = run.wizard.calibration().unwrap().clone();
         assert_eq!(cal.unit_serial, format!("SIM-{seed:04}"));
         cal.validate("wizard").unwrap();
         cal.verify_seal("wizard").unwrap();
         assert!(cal.motors.iter().all(|m| m.sign == 1), "every gear turns with its motor");
         let (origin_mm, rot_deg, pull_mm) = errors(&cal, run.unit());
-        eprintln!("seed {seed}: origins {origin_mm:?} mm, rotation zeros {rot_deg:?} deg, pull zeros {pull_mm:?} mm");
+        let bend_deg: Vec<f64> = pull_mm
+            .iter()
+            .zip([Robot::default().proximal, Robot::default().distal])
+            .map(|(p, seg)| seg.theta_from_pull(*p).to_degrees())
+            .collect();
+        eprintln!("seed {seed}: eye {eye:?}; origins {origin_mm:?} mm, rotation zeros {rot_deg:?} deg, bend left {bend_deg:?} deg");
         for e in origin_mm {
             assert!(e.abs() < 0.01, "seed {seed}: translation origin off by {e} mm");
         }
-        for e in rot_deg {
-            assert!(e.abs() < 0.1, "seed {seed}: rotation zero off by {e} deg");
-        }
-        for e in pull_mm {
-            assert!(e.abs() < 0.005, "seed {seed}: pull zero off by {e} mm");
+        for s in 0..2 {
+            assert!(
+                (rot_deg[s] - eye.turn_deg[s]).abs() < 0.05,
+                "seed {seed}: the rotation zero is {} deg off, the operator turned {} deg",
+                rot_deg[s],
+                eye.turn_deg[s]
+            );
+            assert!(
+                (bend_deg[s] - eye.bend_deg[s]).abs() < 0.05,
+                "seed {seed}: a bend of {} deg kept, the operator left {} deg",
+                bend_deg[s],
+                eye.bend_deg[s]
+            );
+            worst_turn = worst_turn.max(eye.turn_deg[s].abs());
         }
         // before the calibration is known, the sweeps stay within their window
         assert!(
@@ -135,6 +159,60 @@ fn the_wizard_recovers_hidden_origins_and_zeros_of_seeded_units() {
         // and through the file's text again
         assert_eq!(CalibrationFile::from_toml_str("c.toml", &cal.to_toml()).unwrap(), cal);
     }
+    assert!(worst_turn > 0.3, "the operators misjudged the mark: {worst_turn}");
+}
+
+/// The verification's zero check is what the wizard can see of an
+/// operator's misjudgement: each spline zero against its magnet's keyed
+/// angle (the assembly's scatter of up to 1° around it), within 3°. Over
+/// forty seeded operators and units, and misjudgements on either side of
+/// the tolerance, the verification refuses exactly the calibrations whose
+/// zero lies more than 3° from the keyed angle, naming the segment's motor,
+/// and passes the others.
+#[test]
+fn the_verification_refuses_exactly_the_zeros_beyond_its_tolerance() {
+    let nominal = f64::from(dissector_core::calibration::NOMINAL_SPLINE_ZERO_ANGLE);
+    let (mut passed, mut refused) = (0, 0);
+    for seed in 20..60u64 {
+        // a person, or every few units one who misjudges by 2 to 5 degrees
+        let mut eye = OperatorEye::seeded(seed);
+        if seed % 4 == 0 {
+            let big = 2.0 + (seed % 13) as f64 * 0.25;
+            eye.turn_deg[(seed / 4 % 2) as usize] = if seed % 8 == 0 { big } else { -big };
+        }
+        let mut run = Run::new(seed, None);
+        // where each spline zero lands against its key: the operator's turn
+        // plus the magnet's assembly scatter (the simulator's truth, used
+        // here only to know the right verdict)
+        let off_deg: Vec<f64> = [0usize, 3]
+            .iter()
+            .enumerate()
+            .map(|(s, &m)| angle_between(run.unit().truth().magnet_zero_angle[m], nominal) / MAGNET_CPT * 360.0 + eye.turn_deg[s])
+            .collect();
+        if off_deg.iter().any(|o| (o.abs() - 3.0).abs() < 0.05) {
+            continue; // on the tolerance itself: either verdict is right
+        }
+        let beyond = off_deg.iter().position(|o| o.abs() > 3.0);
+        match (run.run(eye), beyond) {
+            (Status::Done, None) => passed += 1,
+            (Status::Failed { step, reason }, Some(s)) => {
+                assert_eq!(step, StepId::Verify, "seed {seed}: {reason}");
+                let field = if s == 0 { "motors[0]" } else { "motors[3]" };
+                // the first segment beyond is named
+                assert!(
+                    reason.contains(field) && reason.contains("not on the handle mark"),
+                    "seed {seed}, {off_deg:?}: {reason}"
+                );
+                refused += 1;
+            }
+            (other, _) => panic!("seed {seed}: zeros {off_deg:?} deg off their keys, {eye:?}: {other:?}"),
+        }
+    }
+    eprintln!("{passed} calibrations passed, {refused} refused");
+    assert!(
+        passed >= 20 && refused >= 4,
+        "both verdicts were reached: {passed} passed, {refused} refused"
+    );
 }
 
 #[test]
@@ -152,10 +230,35 @@ fn each_injected_fault_fails_its_step_with_its_reason() {
             StepId::Encoders,
             "distal lead magnetic encoder's field is too weak",
         ),
+        (
+            UnitFault::StrongMagnet(2),
+            StepId::Encoders,
+            "proximal lead magnetic encoder's field is too strong",
+        ),
+        (
+            UnitFault::Stall(4),
+            StepId::Encoders,
+            "distal thread motor did not reach its target",
+        ),
+        // the sensor 4 mm from where the module stands: beyond the ±1.5 mm swept
+        (
+            UnitFault::HallMoved(1, 1.6),
+            StepId::Hall,
+            "hall peak lies outside the ±1.5 mm swept",
+        ),
+        // a hundred times the designed noise: the sweeps do not repeat
+        (
+            UnitFault::NoisyHall(0, 100.0),
+            StepId::Hall,
+            "hall peaks of one direction differ by",
+        ),
+        // forty times: within the sweeps' limit, but the origin is not
+        // found again where it was (the verification's last check)
+        (UnitFault::NoisyHall(1, 40.0), StepId::Verify, "hall origin was found again"),
     ];
     for (fault, step, words) in cases {
         let mut run = Run::new(7, Some(fault));
-        match run.run([0.0; 2]) {
+        match run.run(OperatorEye::EXACT) {
             Status::Failed { step: s, reason } => {
                 eprintln!("{fault:?}: {reason}");
                 assert_eq!(s, step, "{fault:?}: {reason}");
@@ -207,7 +310,7 @@ fn an_estop_fails_the_step_and_only_the_operators_reset_releases_it() {
     // the operator's Reset, then Retry: the step runs again, to the end
     run.dev.reset();
     run.wizard.act(Action::Retry);
-    assert_eq!(run.run([0.0; 2]), Status::Done, "{:?}", run.wizard.view().results);
+    assert_eq!(run.run(OperatorEye::EXACT), Status::Done, "{:?}", run.wizard.view().results);
     let (origin_mm, _, _) = errors(run.wizard.calibration().unwrap(), run.unit());
     assert!(origin_mm.iter().all(|e| e.abs() < 0.01), "{origin_mm:?}");
 }
@@ -216,7 +319,7 @@ fn an_estop_fails_the_step_and_only_the_operators_reset_releases_it() {
 fn a_reversed_gear_train_is_measured_and_the_calibration_holds_with_it() {
     for motor in [1, 5] {
         let mut run = Run::new(11, Some(UnitFault::ReversedEncoder(motor)));
-        let status = run.run([0.01, -0.01]);
+        let status = run.run(OperatorEye::turned([0.01, -0.01]));
         assert_eq!(status, Status::Done, "motor {motor}: {:?}", run.wizard.view().results);
         let cal = run.wizard.calibration().unwrap().clone();
         for (m, c) in cal.motors.iter().enumerate() {
@@ -232,7 +335,7 @@ fn a_reversed_gear_train_is_measured_and_the_calibration_holds_with_it() {
 #[test]
 fn verification_refuses_a_misjudged_mark_and_retry_aligns_again() {
     let mut run = Run::new(12, None);
-    match run.run([30.0, 0.0]) {
+    match run.run(OperatorEye::turned([30.0, 0.0])) {
         Status::Failed { step, reason } => {
             assert_eq!(step, StepId::Verify);
             assert!(
@@ -246,8 +349,16 @@ fn verification_refuses_a_misjudged_mark_and_retry_aligns_again() {
     // the retry goes back to the alignment; a good eye this time
     run.wizard.act(Action::Retry);
     assert_eq!(run.wizard.view().step, StepId::Zero);
-    assert_eq!(run.run([0.2, -0.3]), Status::Done, "{:?}", run.wizard.view().results);
+    assert_eq!(
+        run.run(OperatorEye::turned([0.2, -0.3])),
+        Status::Done,
+        "{:?}",
+        run.wizard.view().results
+    );
     // and a 5° misjudgement of the distal mark is refused too
     let mut run = Run::new(13, None);
-    assert!(matches!(run.run([0.0, 5.0]), Status::Failed { step: StepId::Verify, .. }));
+    assert!(matches!(
+        run.run(OperatorEye::turned([0.0, 5.0])),
+        Status::Failed { step: StepId::Verify, .. }
+    ));
 }

@@ -102,6 +102,8 @@ pub struct MotorFaults {
     pub slipping: bool,
     /// The magnet is too weak.
     pub weak_magnet: bool,
+    /// The magnet is too close to the sensor (magnitude high, COMP low).
+    pub strong_magnet: bool,
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -127,6 +129,9 @@ pub struct Plant {
     rng: fastrand::Rng,
     motors: [Motor; 6],
     pub hall_missing: [bool; 2],
+    /// Each hall input's noise, times the configured `hall_noise` (1: as
+    /// designed; a loose connector or a motor's interference is more).
+    pub hall_noise_gain: [f64; 2],
 }
 
 impl Plant {
@@ -138,6 +143,7 @@ impl Plant {
             rng: fastrand::Rng::with_seed(seed ^ 0x5157_0000),
             motors: [Motor::default(); 6],
             hall_missing: [false; 2],
+            hall_noise_gain: [1.0; 2],
         }
     }
 
@@ -252,6 +258,8 @@ impl Plant {
             (255u8, 0u16, diag::COF)
         } else if f.weak_magnet {
             (255, 700, diag::OCF | diag::COMP_HIGH)
+        } else if f.strong_magnet {
+            (0, 14000, diag::OCF | diag::COMP_LOW)
         } else {
             (128, 4000, diag::OCF)
         };
@@ -269,7 +277,7 @@ impl Plant {
 
     /// Lead axis `a`'s hall sensor, raw ADC counts.
     pub fn hall(&mut self, a: usize) -> u16 {
-        let noise = self.noise() * self.cfg.hall_noise;
+        let noise = self.noise() * self.cfg.hall_noise * self.hall_noise_gain.get(a).copied().unwrap_or(1.0);
         if self.hall_missing.get(a).copied().unwrap_or(true) {
             return 0; // an unplugged input, pulled low
         }

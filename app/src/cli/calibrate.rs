@@ -6,7 +6,7 @@ use crate::unit::calibrations::save_atomic;
 use clap::Args;
 use dissector_core::Robot;
 use dissector_core::calibration::{MAGNET_CPT, angle_between};
-use dissector_device::calibration::{Action, Status, Wizard, WizardConfig, simulated_operator};
+use dissector_device::calibration::{Action, OperatorEye, Status, Wizard, WizardConfig, simulated_operator};
 use dissector_device::link::{Link, LinkTiming, SimTransport};
 use dissector_device::sim::{SimUnit, UnitFault};
 use dissector_device::supervisor::{Device, SupervisorConfig};
@@ -27,13 +27,17 @@ pub struct CalibrateArgs {
     /// Where to save the calibration (TOML, written atomically).
     #[arg(long, value_name = "FILE")]
     out: Option<PathBuf>,
-    /// The simulated operator's misjudgement of the handle mark, degrees
-    /// (finite, within ±45; the verification refuses more than 3°).
-    #[arg(long, default_value_t = 0.02, allow_negative_numbers = true,
+    /// The simulated operator's misjudgement of the handle mark, degrees,
+    /// the same each way on the two segments, which it sees straight
+    /// (finite, within ±45; the verification refuses more than 3°). Without
+    /// it the operator is a person's eye drawn from --seed: the mark off by
+    /// about 1° and a bend of about 0.5° left (one standard deviation each).
+    #[arg(long, allow_negative_numbers = true,
           value_parser = crate::limits::finite_in(-MAX_EYE_ERROR_DEG, MAX_EYE_ERROR_DEG, "°"))]
-    eye_error_deg: f64,
-    /// A unit fault to inject: hall-missing:AXIS, reversed-encoder:MOTOR,
-    /// slip:MOTOR, weak-magnet:MOTOR (axis 0-1, motor 0-5).
+    eye_error_deg: Option<f64>,
+    /// A unit fault to inject: hall-missing:AXIS, noisy-hall:AXIS,
+    /// reversed-encoder:MOTOR, slip:MOTOR, silent-slip:MOTOR, stall:MOTOR,
+    /// strong-magnet:MOTOR, weak-magnet:MOTOR (axis 0-1, motor 0-5).
     #[arg(long, value_name = "FAULT")]
     fault: Option<String>,
     /// Pause halfway through writing the file (for the test that kills a
@@ -44,6 +48,8 @@ pub struct CalibrateArgs {
 
 /// The largest misjudgement of the mark the simulated operator may be given.
 const MAX_EYE_ERROR_DEG: f64 = 45.0;
+/// How many times its designed noise a `noisy-hall` fault gives a hall input.
+const NOISY_HALL_GAIN: f64 = 100.0;
 
 pub fn parse_fault(s: &str) -> Result<UnitFault, String> {
     let s = &crate::limits::quote(s, crate::limits::QUOTE_MAX_CHARS);
@@ -63,8 +69,13 @@ pub fn parse_fault(s: &str) -> Result<UnitFault, String> {
         "slip" => Ok(UnitFault::Slip(motor(n)?)),
         "silent-slip" => Ok(UnitFault::SilentSlip(motor(n)?)),
         "weak-magnet" => Ok(UnitFault::WeakMagnet(motor(n)?)),
+        "strong-magnet" => Ok(UnitFault::StrongMagnet(motor(n)?)),
+        "stall" => Ok(UnitFault::Stall(motor(n)?)),
+        // a hundred times the designed noise: the sweeps do not repeat
+        "noisy-hall" if n < 2 => Ok(UnitFault::NoisyHall(n, NOISY_HALL_GAIN)),
+        "noisy-hall" => Err(format!("--fault {s:?}: axis {n} (0 or 1)")),
         _ => Err(format!(
-            "--fault {s:?}: unknown kind {kind:?} (hall-missing, reversed-encoder, slip, silent-slip, weak-magnet)"
+            "--fault {s:?}: unknown kind {kind:?} (hall-missing, noisy-hall, reversed-encoder, slip, silent-slip, stall, strong-magnet, weak-magnet)"
         )),
     }
 }
@@ -76,10 +87,11 @@ pub fn run(args: CalibrateArgs) -> ExitCode {
         );
         return ExitCode::from(2);
     }
-    if !(args.eye_error_deg.is_finite() && args.eye_error_deg.abs() <= MAX_EYE_ERROR_DEG) {
+    if let Some(e) = args.eye_error_deg
+        && !(e.is_finite() && e.abs() <= MAX_EYE_ERROR_DEG)
+    {
         eprintln!(
-            "dissector-console calibrate: --eye-error-deg {} is not a misjudgement of the handle mark: give a finite number of degrees within ±{MAX_EYE_ERROR_DEG}",
-            args.eye_error_deg
+            "dissector-console calibrate: --eye-error-deg {e} is not a misjudgement of the handle mark: give a finite number of degrees within ±{MAX_EYE_ERROR_DEG}"
         );
         return ExitCode::from(2);
     }
@@ -103,14 +115,16 @@ pub fn run(args: CalibrateArgs) -> ExitCode {
     );
     let mut w = Wizard::new(WizardConfig::default(), robot.clone(), jiff::Timestamp::now().to_string());
     w.act(Action::Start);
-    // the eye errs the same way on both segments, by the amount asked
-    let eye = [args.eye_error_deg, -args.eye_error_deg];
+    // the amount asked, each way on the two segments; or a person's eye
+    let eye = args
+        .eye_error_deg
+        .map_or_else(|| OperatorEye::seeded(args.seed), |e| OperatorEye::turned([e, -e]));
     let mut now_us = 0u64;
     // 10 minutes of simulated time at most
     while now_us < 600_000_000 {
         now_us += 1000;
         w.tick(now_us, &mut dev);
-        if let Some(a) = simulated_operator(&w, &dev.link().transport().unit, eye) {
+        if let Some(a) = simulated_operator(&w, &dev.link().transport().unit, &eye) {
             w.act(a);
         }
         if matches!(w.status(), Status::Done | Status::Failed { .. }) {
@@ -124,6 +138,11 @@ pub fn run(args: CalibrateArgs) -> ExitCode {
         "unit_serial": serial,
         "seed": args.seed,
         "simulated_seconds": now_us as f64 * 1e-6,
+        "operator_eye": {
+            "from": if args.eye_error_deg.is_some() { "--eye-error-deg" } else { "seeded" },
+            "turn_deg": eye.turn_deg,
+            "bend_deg": eye.bend_deg,
+        },
         "steps_passed": view.passed.iter().map(|s| s.title()).collect::<Vec<_>>(),
         "results": *view.results,
     });
@@ -167,6 +186,20 @@ pub fn run(args: CalibrateArgs) -> ExitCode {
             doc["motors"] = json!(motors);
             doc["translation_origin_error_mm"] = json!(origin_mm);
             doc["rotation_zero_error_deg"] = json!(rotation_deg);
+            // the bend left in each segment at its pull zero, degrees: the
+            // thread's zero error against the spline's, through the pitch
+            let bend_deg: Vec<f64> = [
+                (0usize, &robot.proximal, &robot.transmission.proximal),
+                (1, &robot.distal, &robot.transmission.distal),
+            ]
+            .iter()
+            .map(|&(s, seg, tr)| {
+                let turns = |m: usize| angle_between(cal.motors[m].zero_angle_counts, truth.magnet_zero_angle[m]) / MAGNET_CPT;
+                let pull_mm = (turns(3 * s + 1) - turns(3 * s)) * tr.thread_pitch_mm;
+                seg.theta_from_pull(pull_mm).to_degrees()
+            })
+            .collect();
+            doc["bend_zero_error_deg"] = json!(bend_deg);
             doc["hall"] = json!(
                 cal.hall
                     .iter()

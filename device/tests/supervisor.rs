@@ -3,9 +3,10 @@
 //! state with its reason; both watchdogs stop the drives within 100 ms.
 
 use dissector_core::{Joints, Robot};
+use dissector_device::crosscheck::SensorCheck;
 use dissector_device::link::{FaultyTransport, Link, LinkError, LinkFaults, LinkState, LinkTiming, SimTransport, Transport};
 use dissector_device::protocol::UnitState;
-use dissector_device::sim::{SimConfig, SimUnit, UnitFault};
+use dissector_device::sim::{PowerOn, SimConfig, SimUnit, UnitFault};
 use dissector_device::supervisor::{Device, DeviceSnapshot, Fault, SupervisorConfig};
 
 const TICK_US: u64 = 1000;
@@ -146,6 +147,7 @@ fn reconnects_without_restarting_and_needs_a_reset() {
     r.faulty().faults.cut_at_us = None;
     let s = r.run(100, None);
     assert_eq!(s.link, LinkState::Connected);
+    assert!(!s.faults.contains(&Fault::LinkLost), "connected again: {:?}", s.faults);
     // the unit's watchdog fired meanwhile: it says so, and enable waits for a reset
     assert!(s.faults.iter().any(|f| matches!(f, Fault::Unit { .. })), "{:?}", s.faults);
     assert!(s.faults.iter().any(|f| f.to_string().contains("watchdog")), "{:?}", s.faults);
@@ -501,4 +503,159 @@ fn a_unit_of_another_protocol_version_is_refused_and_sent_nothing_but_hello() {
         sent.iter().all(|c| matches!(c, dissector_device::protocol::Command::Hello { .. })),
         "only Hello: {sent:?}"
     );
+}
+
+/// Disable turns the drives off and a target no longer moves the unit;
+/// Enable is refused in each state that forbids it, each on its own:
+/// nothing measured yet, e-stopped (one e-stop fault however often
+/// pressed), the link not connected (its fault cleared by a reset while it
+/// is still lost).
+#[test]
+fn disable_stops_the_drives_and_enable_is_refused_in_each_state_that_forbids_it() {
+    let mut r = Rig::plain();
+    assert!(!r.dev.enable(), "before any telemetry");
+    r.ready();
+    r.run(300, Some(&target()));
+    r.dev.disable();
+    let s = r.run(50, Some(&target()));
+    assert!(!s.enabled, "{s:?}");
+    assert_eq!(r.unit().state(), UnitState::Idle);
+    let before = s.measured.unwrap();
+    let further = Joints {
+        q_p_mm: target().q_p_mm + 5.0,
+        ..target()
+    };
+    let s = r.run(300, Some(&further));
+    assert!(
+        close(&s.measured.unwrap(), &before, 1e-3),
+        "a disabled unit moved: {:?}",
+        s.measured
+    );
+    r.dev.estop();
+    r.dev.estop();
+    let s = r.run(10, None);
+    assert_eq!(s.faults.iter().filter(|f| **f == Fault::EStop).count(), 1, "{:?}", s.faults);
+    // the unit's telemetry says e-stopped too: that is the operator's
+    // e-stop, not a unit fault of its own
+    assert!(!s.faults.iter().any(|f| matches!(f, Fault::Unit { .. })), "{:?}", s.faults);
+    assert!(!r.dev.enable());
+    r.dev.reset();
+    r.run(20, None);
+    assert!(r.dev.enable(), "{:?}", r.dev.snapshot().faults);
+    r.run(10, None);
+    r.faulty().faults.cut_at_us = Some(r.now_us);
+    let s = r.run(300, None);
+    assert_eq!(s.link, LinkState::Lost);
+    assert!(s.measured.is_some(), "the last measurement is kept");
+    r.dev.reset();
+    assert!(r.dev.snapshot().faults.is_empty());
+    assert!(!r.dev.enable(), "not while the link is lost");
+}
+
+/// A unit switched off and on is a new power-up (a new boot identifier):
+/// the faults its last power-up reported go with it, and the drives can be
+/// enabled again; a reconnection to the same power-up keeps them
+/// (`reconnects_without_restarting_and_needs_a_reset`).
+#[test]
+fn a_new_power_up_clears_the_last_power_up_s_unit_faults() {
+    let mut r = Rig::plain();
+    r.ready();
+    r.faulty().faults.cut_at_us = Some(r.now_us);
+    r.run(300, None);
+    r.unit().power_cycle(PowerOn::AtZero, 5);
+    r.faulty().faults.cut_at_us = None;
+    let s = r.run(100, None);
+    assert_eq!(s.link, LinkState::Connected);
+    assert!(
+        !s.faults.iter().any(|f| matches!(f, Fault::Unit { .. } | Fault::LinkLost)),
+        "{:?}",
+        s.faults
+    );
+    assert!(r.dev.enable(), "{:?}", r.dev.snapshot().faults);
+}
+
+/// After an e-stop and its reset the unit's next fault is reported as any
+/// other: the reset's grace (telemetry sent before the unit took it still
+/// shows the old fault) ends once the unit has taken the reset.
+#[test]
+fn after_a_reset_the_next_unit_fault_is_reported() {
+    let mut r = Rig::plain();
+    r.ready();
+    r.dev.estop();
+    r.run(20, None);
+    r.dev.reset();
+    r.run(20, None);
+    assert!(r.dev.snapshot().faults.is_empty(), "{:?}", r.dev.snapshot().faults);
+    assert!(r.dev.enable());
+    r.run(20, Some(&target()));
+    r.unit().inject(UnitFault::Stall(2));
+    let s = r.run(1500, Some(&target()));
+    assert!(s.faults.iter().any(|f| matches!(f, Fault::Unit { .. })), "{:?}", s.faults);
+    assert!(!s.enabled);
+}
+
+/// On a line that loses a third of the frames each way, Enable and Disable
+/// still take effect: the supervisor sends either again while the unit's
+/// telemetry, having taken a later command, shows the old state.
+#[test]
+fn enable_and_disable_take_effect_on_a_lossy_line() {
+    let faults = LinkFaults {
+        drop: 0.33,
+        ..LinkFaults::default()
+    };
+    let mut r = Rig::new(faults, SimConfig::default(), SupervisorConfig::default());
+    // the handshake too is retried until it gets through
+    let s = r.run(3000, None);
+    assert_eq!(s.link, LinkState::Connected);
+    for k in 0..10 {
+        assert!(r.dev.enable(), "cycle {k}: {:?}", r.dev.snapshot().faults);
+        r.run(300, None);
+        assert_eq!(r.unit().state(), UnitState::Enabled, "cycle {k}: enable lost");
+        r.dev.disable();
+        r.run(300, None);
+        assert_eq!(r.unit().state(), UnitState::Idle, "cycle {k}: disable lost");
+    }
+}
+
+/// A new robot description (a calibration applied) turns the drives off:
+/// commands from the old transmission must not go on through the new one.
+#[test]
+fn a_new_robot_description_turns_the_drives_off() {
+    let mut r = Rig::plain();
+    r.ready();
+    r.run(100, Some(&target()));
+    r.dev.set_robot(Robot::default());
+    let s = r.run(30, Some(&target()));
+    assert!(!s.enabled);
+    assert_eq!(r.unit().state(), UnitState::Idle);
+}
+
+/// The sensor cross-check names a magnet slipping silently (the unit does
+/// not notice) once armed, and not while disarmed.
+#[test]
+fn an_armed_sensor_check_names_a_silent_slip_and_a_disarmed_one_does_not() {
+    for armed in [false, true] {
+        let mut r = Rig::plain();
+        r.ready();
+        if armed {
+            r.dev.set_sensor_check(Some(SensorCheck {
+                backlash_deg: [0.5; 6],
+                tolerance_deg: 1.0,
+                skew_us: 2000.0,
+                persist_us: 100_000,
+                ranges: false,
+                range_margin_mm: 0.5,
+                range_margin_deg: 5.0,
+            }));
+        }
+        assert_eq!(r.dev.sensor_check().is_some(), armed);
+        r.unit().inject(UnitFault::SilentSlip(1));
+        let s = r.run(3000, Some(&target()));
+        assert_eq!(
+            s.faults.iter().any(|f| matches!(f, Fault::Sensors(_))),
+            armed,
+            "armed {armed}: {:?}",
+            s.faults
+        );
+    }
 }

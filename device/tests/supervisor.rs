@@ -560,11 +560,14 @@ fn disable_stops_the_drives_and_enable_is_refused_in_each_state_that_forbids_it(
 fn a_new_power_up_clears_the_last_power_up_s_unit_faults() {
     let mut r = Rig::plain();
     r.ready();
-    r.faulty().faults.cut_at_us = Some(r.now_us);
-    r.run(300, None);
-    r.unit().power_cycle(PowerOn::AtZero, 5);
-    r.faulty().faults.cut_at_us = None;
-    let s = r.run(100, None);
+    // a stall the unit reports: a unit fault in the console's list
+    r.unit().inject(UnitFault::Stall(2));
+    let s = r.run(1500, Some(&target()));
+    assert!(s.faults.iter().any(|f| matches!(f, Fault::Unit { .. })), "{:?}", s.faults);
+    assert!(!r.dev.enable());
+    // switched off and on where it stood: a new power-up, no fault latched
+    r.unit().power_cycle(PowerOn::AsLeft, 5);
+    let s = r.run(500, None);
     assert_eq!(s.link, LinkState::Connected);
     assert!(
         !s.faults.iter().any(|f| matches!(f, Fault::Unit { .. } | Fault::LinkLost)),

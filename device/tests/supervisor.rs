@@ -662,3 +662,68 @@ fn an_armed_sensor_check_names_a_silent_slip_and_a_disarmed_one_does_not() {
         );
     }
 }
+
+/// Counts the motor-target frames the console puts on the line.
+struct Tap {
+    inner: SimTransport,
+    decoder: dissector_device::protocol::StreamDecoder,
+    targets_sent: usize,
+}
+
+impl Transport for Tap {
+    fn send(&mut self, bytes: &[u8]) -> Result<(), LinkError> {
+        for f in self.decoder.commands(bytes).into_iter().flatten() {
+            if matches!(f.message, dissector_device::protocol::Command::MotorTargets(_)) {
+                self.targets_sent += 1;
+            }
+        }
+        self.inner.send(bytes)
+    }
+    fn recv(&mut self, now_us: u64, buf: &mut Vec<u8>) -> Result<(), LinkError> {
+        self.inner.recv(now_us, buf)
+    }
+    fn describe(&self) -> String {
+        "a tapped line".into()
+    }
+}
+
+/// The raw path (the calibration wizard's and homing's, no joints known)
+/// puts motor targets on the line only while the drives are wanted on,
+/// with no fault and no e-stop, on a live link; otherwise heartbeats alone
+/// keep the session. (The unit would refuse such targets too: this is the
+/// console's own half of the rule.)
+#[test]
+fn raw_targets_go_out_only_while_the_drives_may_move() {
+    let tap = Tap {
+        inner: SimTransport::new(SimUnit::calibrated(SimConfig::default(), 1)),
+        decoder: dissector_device::protocol::StreamDecoder::new(),
+        targets_sent: 0,
+    };
+    let mut dev = Device::new(Link::new(tap, LinkTiming::default()), Robot::default(), SupervisorConfig::default());
+    let mut now_us = 0;
+    let here = [dissector_device::protocol::MotorTarget {
+        position_counts: 0,
+        max_velocity_cps: 16_384,
+    }; 6];
+    let mut sent_in = |dev: &mut Device<Tap>, ms: u64| {
+        let before = dev.link().transport().targets_sent;
+        for _ in 0..ms {
+            now_us += TICK_US;
+            dev.tick_raw(now_us, Some(&here));
+        }
+        dev.link().transport().targets_sent - before
+    };
+    assert_eq!(sent_in(&mut dev, 50), 0, "connected, drives off");
+    assert!(dev.enable());
+    assert!(sent_in(&mut dev, 50) > 10, "enabled: targets go out");
+    dev.estop();
+    sent_in(&mut dev, 2);
+    assert_eq!(sent_in(&mut dev, 50), 0, "e-stopped");
+    dev.reset();
+    sent_in(&mut dev, 20);
+    assert!(dev.enable());
+    assert!(sent_in(&mut dev, 50) > 10);
+    dev.disable();
+    sent_in(&mut dev, 2);
+    assert_eq!(sent_in(&mut dev, 50), 0, "disabled");
+}

@@ -727,3 +727,41 @@ fn raw_targets_go_out_only_while_the_drives_may_move() {
     sent_in(&mut dev, 2);
     assert_eq!(sent_in(&mut dev, 50), 0, "disabled");
 }
+
+/// A calibration that changes a gear's direction (what the wizard measures)
+/// re-anchors an armed sensor check: the encoders' difference through the
+/// new gear is another one, and the old anchor would read as a slip.
+#[test]
+fn a_new_gear_direction_re_anchors_the_sensor_check() {
+    let mut unit = SimUnit::calibrated(SimConfig::default(), 1);
+    unit.inject(UnitFault::ReversedEncoder(0));
+    let t = FaultyTransport::new(SimTransport::new(unit), LinkFaults::default(), 99);
+    let mut r = Rig {
+        dev: Device::new(Link::new(t, LinkTiming::default()), Robot::default(), SupervisorConfig::default()),
+        now_us: 0,
+    };
+    r.run(20, None);
+    r.dev.set_sensor_check(Some(SensorCheck {
+        backlash_deg: [0.5; 6],
+        tolerance_deg: 1.0,
+        skew_us: 2000.0,
+        persist_us: 100_000,
+        ranges: false,
+        range_margin_mm: 0.5,
+        range_margin_deg: 5.0,
+    }));
+    r.run(20, None);
+    // the calibration's finding: the proximal spline turns against its motor
+    let mut measured = Robot::default();
+    measured.drives_mut()[0].sign = -measured.drives()[0].sign;
+    r.dev.set_robot(measured);
+    r.run(20, None);
+    assert!(r.dev.enable(), "{:?}", r.dev.snapshot().faults);
+    let turned = Joints {
+        phi_p_rad: 0.5,
+        ..Joints::default()
+    };
+    let s = r.run(1500, Some(&turned));
+    assert!(!s.faults.iter().any(|f| matches!(f, Fault::Sensors(_))), "{:?}", s.faults);
+    assert!((s.measured.unwrap().phi_p_rad - 0.5).abs() < 0.01, "{:?}", s.measured);
+}

@@ -663,23 +663,47 @@ fn an_armed_sensor_check_names_a_silent_slip_and_a_disarmed_one_does_not() {
     }
 }
 
-/// Counts the motor-target frames the console puts on the line.
+/// Counts the motor-target and heartbeat frames the console puts on the
+/// line; `cut` makes it a line that carries nothing either way.
 struct Tap {
     inner: SimTransport,
     decoder: dissector_device::protocol::StreamDecoder,
     targets_sent: usize,
+    heartbeats_sent: usize,
+    cut: bool,
+}
+
+impl Tap {
+    fn new() -> Self {
+        Self {
+            inner: SimTransport::new(SimUnit::calibrated(SimConfig::default(), 1)),
+            decoder: dissector_device::protocol::StreamDecoder::new(),
+            targets_sent: 0,
+            heartbeats_sent: 0,
+            cut: false,
+        }
+    }
 }
 
 impl Transport for Tap {
     fn send(&mut self, bytes: &[u8]) -> Result<(), LinkError> {
         for f in self.decoder.commands(bytes).into_iter().flatten() {
-            if matches!(f.message, dissector_device::protocol::Command::MotorTargets(_)) {
-                self.targets_sent += 1;
+            match f.message {
+                dissector_device::protocol::Command::MotorTargets(_) => self.targets_sent += 1,
+                dissector_device::protocol::Command::Heartbeat => self.heartbeats_sent += 1,
+                _ => {}
             }
+        }
+        if self.cut {
+            return Ok(());
         }
         self.inner.send(bytes)
     }
     fn recv(&mut self, now_us: u64, buf: &mut Vec<u8>) -> Result<(), LinkError> {
+        if self.cut {
+            let mut lost = Vec::new();
+            return self.inner.recv(now_us, &mut lost);
+        }
         self.inner.recv(now_us, buf)
     }
     fn describe(&self) -> String {
@@ -694,12 +718,11 @@ impl Transport for Tap {
 /// console's own half of the rule.)
 #[test]
 fn raw_targets_go_out_only_while_the_drives_may_move() {
-    let tap = Tap {
-        inner: SimTransport::new(SimUnit::calibrated(SimConfig::default(), 1)),
-        decoder: dissector_device::protocol::StreamDecoder::new(),
-        targets_sent: 0,
-    };
-    let mut dev = Device::new(Link::new(tap, LinkTiming::default()), Robot::default(), SupervisorConfig::default());
+    let mut dev = Device::new(
+        Link::new(Tap::new(), LinkTiming::default()),
+        Robot::default(),
+        SupervisorConfig::default(),
+    );
     let mut now_us = 0;
     let here = [dissector_device::protocol::MotorTarget {
         position_counts: 0,
@@ -764,4 +787,58 @@ fn a_new_gear_direction_re_anchors_the_sensor_check() {
     let s = r.run(1500, Some(&turned));
     assert!(!s.faults.iter().any(|f| matches!(f, Fault::Sensors(_))), "{:?}", s.faults);
     assert!((s.measured.unwrap().phi_p_rad - 0.5).abs() < 0.01, "{:?}", s.measured);
+}
+
+/// With nothing to move, the console keeps the session with a heartbeat
+/// every 20 ms (the unit's watchdog waits 100 ms), no more often, on both
+/// paths (joints and raw), and sends none on a link that is not connected.
+#[test]
+fn heartbeats_keep_the_session_at_their_period_and_none_go_to_a_lost_link() {
+    let mut dev = Device::new(
+        Link::new(Tap::new(), LinkTiming::default()),
+        Robot::default(),
+        SupervisorConfig::default(),
+    );
+    let mut now_us = 0;
+    for _ in 0..100 {
+        now_us += TICK_US;
+        dev.tick(now_us, None);
+    }
+    assert_eq!(dev.snapshot().link, LinkState::Connected);
+    for raw in [false, true] {
+        let before = dev.link().transport().heartbeats_sent;
+        for _ in 0..1000 {
+            now_us += TICK_US;
+            if raw {
+                dev.tick_raw(now_us, None);
+            } else {
+                dev.tick(now_us, None);
+            }
+        }
+        let n = dev.link().transport().heartbeats_sent - before;
+        assert!((45..=51).contains(&n), "raw {raw}: {n} heartbeats in a second");
+    }
+    // the line goes dead: once the link is lost, no heartbeat is sent
+    dev.link_mut().transport_mut().cut = true;
+    for _ in 0..200 {
+        now_us += TICK_US;
+        dev.tick(now_us, None);
+    }
+    assert_eq!(dev.snapshot().link, LinkState::Lost);
+    for raw in [false, true] {
+        let before = dev.link().transport().heartbeats_sent;
+        for _ in 0..300 {
+            now_us += TICK_US;
+            if raw {
+                dev.tick_raw(now_us, None);
+            } else {
+                dev.tick(now_us, None);
+            }
+        }
+        assert_eq!(
+            dev.link().transport().heartbeats_sent,
+            before,
+            "raw {raw}: heartbeats to a lost link"
+        );
+    }
 }

@@ -736,6 +736,41 @@ mod tests {
         );
     }
 
+    /// Each motor's measured values are checked for what they can be,
+    /// each on its own, before any plausibility: a gear ratio of zero or
+    /// below, a backlash beyond its limit or below zero, not a number.
+    #[test]
+    fn a_ratio_or_backlash_that_cannot_be_is_refused_naming_its_field() {
+        let r = Robot::default();
+        let good = CalibrationFile::identity(&r, "DSX-0007", "1.2.3", 2);
+        good.validate("c.toml").unwrap();
+        let with = |edit: &dyn Fn(&mut MotorCalibration)| {
+            let mut c = good.clone();
+            edit(&mut c.motors[3]);
+            c.validate("c.toml").map_err(|e| e.to_string())
+        };
+        for ratio in [0.0, -15.0, f64::NAN, f64::INFINITY] {
+            let e = with(&|m| m.gear_ratio_measured = ratio).unwrap_err();
+            assert!(e.contains("motors[3].gear_ratio_measured"), "{ratio}: {e}");
+        }
+        for backlash in [MAX_BACKLASH_DEG + 0.5, -0.1, f64::NAN] {
+            let e = with(&|m| m.backlash_deg = backlash).unwrap_err();
+            assert!(e.contains("motors[3].backlash_deg"), "{backlash}: {e}");
+        }
+        assert!(with(&|m| m.backlash_deg = MAX_BACKLASH_DEG).is_ok(), "the limit itself is allowed");
+    }
+
+    /// The built-in calibration of a simulated unit takes each drive's sign
+    /// from the description: a reversed gear is -1 there.
+    #[test]
+    fn the_built_in_calibration_keeps_a_reversed_drive_s_sign() {
+        let mut r = Robot::default();
+        r.drives_mut()[4].sign = -1.0;
+        let c = CalibrationFile::identity(&r, "SIM-0001", "1.2.3", 2);
+        let signs: Vec<i32> = c.motors.iter().map(|m| m.sign).collect();
+        assert_eq!(signs, vec![1, 1, 1, 1, -1, 1]);
+    }
+
     #[test]
     fn an_edited_value_is_refused_by_name_and_a_reversed_sign_too() {
         let r = Robot::default();

@@ -842,3 +842,59 @@ fn heartbeats_keep_the_session_at_their_period_and_none_go_to_a_lost_link() {
         );
     }
 }
+
+/// A line on which someone else answers first: before every answer of the
+/// real unit, a HelloReply of another unit ("EVIL-1"), for another
+/// connection's nonce, with a session of its own.
+struct Forger {
+    inner: SimTransport,
+}
+
+impl Transport for Forger {
+    fn send(&mut self, bytes: &[u8]) -> Result<(), LinkError> {
+        self.inner.send(bytes)
+    }
+    fn recv(&mut self, now_us: u64, buf: &mut Vec<u8>) -> Result<(), LinkError> {
+        let mut serial = dissector_device::protocol::Serial::new();
+        let _ = serial.push_str("EVIL-1");
+        let forged = dissector_device::protocol::Report::HelloReply {
+            protocol_version: dissector_device::protocol::PROTOCOL_VERSION,
+            serial,
+            firmware: [1, 0, 0],
+            boot_id: 0xbad,
+            nonce: 0x1234_5678,
+            simulated: false,
+        };
+        buf.extend_from_slice(&dissector_device::protocol::encode_report(1, 7, &forged));
+        self.inner.recv(now_us, buf)
+    }
+    fn describe(&self) -> String {
+        "a line with a forger on it".into()
+    }
+}
+
+/// Only the answer to this connection's Hello opens its session: a reply
+/// for another nonce (a replayed or forged one) is counted as foreign and
+/// the console connects to the unit it asked.
+#[test]
+fn a_hello_reply_for_another_nonce_opens_no_session() {
+    let forger = Forger {
+        inner: SimTransport::new(SimUnit::calibrated(SimConfig::default(), 1)),
+    };
+    let mut dev = Device::new(
+        Link::new(forger, LinkTiming::default()),
+        Robot::default(),
+        SupervisorConfig::default(),
+    );
+    let mut now_us = 0;
+    for _ in 0..100 {
+        now_us += TICK_US;
+        dev.tick(now_us, None);
+    }
+    let s = dev.snapshot();
+    assert_eq!(s.link, LinkState::Connected);
+    let serial = &s.unit.as_ref().expect("connected to a unit").serial;
+    assert_ne!(serial, "EVIL-1");
+    assert!(dev.link().foreign_frames >= 50, "{} foreign frames", dev.link().foreign_frames);
+    assert!(dev.enable());
+}

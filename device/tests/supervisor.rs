@@ -898,3 +898,31 @@ fn a_hello_reply_for_another_nonce_opens_no_session() {
     assert!(dev.link().foreign_frames >= 50, "{} foreign frames", dev.link().foreign_frames);
     assert!(dev.enable());
 }
+
+/// The console's watchdog sees a silent link within its 100 ms at any tick
+/// period, not only one that divides it (a console at 250 or 333 Hz, a
+/// tick late).
+#[test]
+fn the_link_watchdog_fires_at_any_tick_period() {
+    for period_us in [1000u64, 3000, 4000, 7000] {
+        let mut r = Rig::plain();
+        r.ready();
+        let cut = r.now_us;
+        r.faulty().faults.cut_at_us = Some(cut);
+        let mut lost_at = None;
+        for _ in 0..(300_000 / period_us) {
+            r.now_us += period_us;
+            let s = r.dev.tick(r.now_us, None);
+            if s.faults.contains(&Fault::LinkLost) {
+                lost_at = Some(r.now_us);
+                break;
+            }
+        }
+        let lost_at = lost_at.unwrap_or_else(|| panic!("{period_us} us ticks: never lost"));
+        assert!(
+            lost_at - cut <= 100_000 + 2 * period_us,
+            "{period_us} us ticks: lost {} us after the cut",
+            lost_at - cut
+        );
+    }
+}

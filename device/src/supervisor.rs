@@ -545,8 +545,12 @@ impl<T: Transport> Device<T> {
             let want_v = (to[i] - from[i]) / dt;
             let vmax = self.cfg.max_velocity[i];
             let amax = self.cfg.max_acceleration[i];
-            // slow enough to stop at the goal: v <= sqrt(2 a d)
-            let stop_v = (2.0 * amax * (to[i] - from[i]).abs()).sqrt();
+            // slow enough to stop at the goal, in whole ticks of at most
+            // `amax * dt` less speed each: the speed v from which
+            // v dt + (v - a dt) dt + ... reaches no further than d (the
+            // continuous sqrt(2 a d) overshoots by several ticks' travel)
+            let step_v = amax * dt;
+            let stop_v = step_v * ((2.0 * (to[i] - from[i]).abs() / (step_v * dt) + 0.25).sqrt() - 0.5);
             let v_cap = vmax.min(stop_v.max(amax * dt));
             let v = want_v.clamp(-v_cap, v_cap);
             let v = v.clamp(self.velocity[i] - amax * dt, self.velocity[i] + amax * dt);

@@ -926,3 +926,73 @@ fn the_link_watchdog_fires_at_any_tick_period() {
         );
     }
 }
+
+/// Each joint's command starts, changes speed and stops within its
+/// acceleration limit (the per-tick speed changes by at most
+/// `max_acceleration · dt`) and settles on the goal, never back past its
+/// start, and past the goal by no more than one least step.
+#[test]
+fn the_command_speeds_up_and_stops_within_the_acceleration_limit() {
+    let mut r = Rig::plain();
+    r.ready();
+    let cfg = SupervisorConfig::default();
+    let dt = TICK_US as f64 * 1e-6;
+    let goal = target();
+    let start = r.dev.snapshot().commanded.unwrap_or_else(|| r.dev.snapshot().measured.unwrap());
+    let mut prev = start.to_vector();
+    let mut prev_v = nalgebra::Vector6::<f64>::zeros();
+    let mut peak_dv: [f64; 6] = [0.0; 6];
+    for _ in 0..3000 {
+        let c = r.run(1, Some(&goal)).commanded.unwrap().to_vector();
+        let v = (c - prev) / dt;
+        for i in 0..6 {
+            let dv = (v[i] - prev_v[i]).abs();
+            peak_dv[i] = peak_dv[i].max(dv);
+            assert!(
+                dv <= cfg.max_acceleration[i] * dt + 1e-6,
+                "joint {i}: speed changed by {dv} in a tick"
+            );
+            // never back past the start; past the goal by at most one tick
+            // at the least speed the limiter allows (`amax · dt` for a
+            // tick: 3.6 µrad seen on phi_p; with the continuous stopping
+            // speed sqrt(2 a d) it was 680 µrad)
+            let (from, to) = (start.to_vector()[i], goal.to_vector()[i]);
+            let past_goal = (c[i] - to) * (to - from).signum();
+            assert!(
+                (c[i] - from) * (to - from) >= -1e-9 && past_goal <= cfg.max_acceleration[i] * dt * dt + 1e-9,
+                "joint {i} left the way from {from} to {to}: {}",
+                c[i]
+            );
+        }
+        prev = c;
+        prev_v = v;
+    }
+    assert!(close(&Joints::from_vector(&prev), &goal, 1e-9));
+    // the limit was reached, not merely respected
+    for (i, (peak, amax)) in peak_dv.iter().zip(cfg.max_acceleration).enumerate() {
+        assert!(*peak > 0.5 * amax * dt, "joint {i}: peak {peak}");
+    }
+}
+
+/// On a line with latency, telemetry already on its way when the operator
+/// resets an e-stop still shows the e-stop: that is not a new fault, and
+/// the drives can be enabled once the unit has taken the reset.
+#[test]
+fn a_reset_is_not_undone_by_telemetry_sent_before_the_unit_took_it() {
+    let faults = LinkFaults {
+        delay: 1.0,
+        delay_us: 8000,
+        ..LinkFaults::default()
+    };
+    let mut r = Rig::new(faults, SimConfig::default(), SupervisorConfig::default());
+    let s = r.run(200, None);
+    assert_eq!(s.link, LinkState::Connected);
+    assert!(r.dev.enable());
+    r.run(50, None);
+    r.dev.estop();
+    r.run(50, None);
+    r.dev.reset();
+    let s = r.run(100, None);
+    assert!(s.faults.is_empty(), "{:?}", s.faults);
+    assert!(r.dev.enable(), "{:?}", r.dev.snapshot().faults);
+}

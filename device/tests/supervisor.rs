@@ -996,3 +996,21 @@ fn a_reset_is_not_undone_by_telemetry_sent_before_the_unit_took_it() {
     assert!(s.faults.is_empty(), "{:?}", s.faults);
     assert!(r.dev.enable(), "{:?}", r.dev.snapshot().faults);
 }
+
+/// A Home move (homing's sweep) is sent only with the drives on, nothing
+/// faulted, and for one of the two lead axes.
+#[test]
+fn a_home_move_is_refused_with_the_drives_off_or_for_an_axis_that_is_not_a_lead() {
+    let mut r = Rig::plain();
+    r.run(20, None);
+    let target = dissector_device::protocol::MotorTarget {
+        position_counts: 0,
+        max_velocity_cps: 16_384,
+    };
+    assert!(!r.dev.home(0, target), "drives off");
+    r.ready();
+    assert!(!r.dev.home(2, target), "there are two lead axes, 0 and 1");
+    assert!(r.dev.home(0, target) && r.dev.home(1, target));
+    r.dev.estop();
+    assert!(!r.dev.home(0, target), "e-stopped");
+}

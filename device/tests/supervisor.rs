@@ -1014,3 +1014,24 @@ fn a_home_move_is_refused_with_the_drives_off_or_for_an_axis_that_is_not_a_lead(
     r.dev.estop();
     assert!(!r.dev.home(0, target), "e-stopped");
 }
+
+/// What the console's loop reads of the device between ticks: the measured
+/// joints, and the joints in force (the last command, or else the
+/// measurement), the same as the tick's snapshot.
+#[test]
+fn the_joints_read_between_ticks_are_the_snapshot_s() {
+    let mut r = Rig::plain();
+    assert_eq!((r.dev.measured(), r.dev.joints()), (None, None), "nothing read yet");
+    let s = r.run(20, None);
+    let measured = s.measured.expect("telemetry");
+    assert_eq!(r.dev.measured(), Some(measured));
+    assert_eq!(r.dev.joints(), Some(measured), "nothing commanded yet");
+    assert!(r.dev.enable());
+    let s = r.run(200, Some(&target()));
+    assert_eq!(r.dev.measured(), s.measured);
+    assert_eq!(r.dev.joints(), s.commanded);
+    assert_ne!(s.commanded, s.measured, "moving: the command leads");
+    assert!(r.dev.is_enabled() && !r.dev.is_estopped());
+    r.dev.estop();
+    assert!(r.dev.is_estopped() && !r.dev.is_enabled());
+}

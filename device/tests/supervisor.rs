@@ -64,6 +64,20 @@ fn target() -> Joints {
     }
 }
 
+/// The encoder cross-check as homing arms it (ranges off), with half a
+/// degree of backlash at every gear.
+fn encoder_check() -> SensorCheck {
+    SensorCheck {
+        backlash_deg: [0.5; 6],
+        ..SensorCheck::encoders(&dissector_core::calibration::CalibrationFile::identity(
+            &Robot::default(),
+            "SIM-0001",
+            "1.0.0",
+            2,
+        ))
+    }
+}
+
 fn close(a: &Joints, b: &Joints, tol: f64) -> bool {
     (a.to_vector() - b.to_vector()).amax() < tol
 }
@@ -641,15 +655,7 @@ fn an_armed_sensor_check_names_a_silent_slip_and_a_disarmed_one_does_not() {
         let mut r = Rig::plain();
         r.ready();
         if armed {
-            r.dev.set_sensor_check(Some(SensorCheck {
-                backlash_deg: [0.5; 6],
-                tolerance_deg: 1.0,
-                skew_us: 2000.0,
-                persist_us: 100_000,
-                ranges: false,
-                range_margin_mm: 0.5,
-                range_margin_deg: 5.0,
-            }));
+            r.dev.set_sensor_check(Some(encoder_check()));
         }
         assert_eq!(r.dev.sensor_check().is_some(), armed);
         r.unit().inject(UnitFault::SilentSlip(1));
@@ -711,6 +717,15 @@ impl Transport for Tap {
     }
 }
 
+/// A device on a tapped line to the in-process unit.
+fn tapped() -> Device<Tap> {
+    Device::new(
+        Link::new(Tap::new(), LinkTiming::default()),
+        Robot::default(),
+        SupervisorConfig::default(),
+    )
+}
+
 /// The raw path (the calibration wizard's and homing's, no joints known)
 /// puts motor targets on the line only while the drives are wanted on,
 /// with no fault and no e-stop, on a live link; otherwise heartbeats alone
@@ -718,11 +733,7 @@ impl Transport for Tap {
 /// console's own half of the rule.)
 #[test]
 fn raw_targets_go_out_only_while_the_drives_may_move() {
-    let mut dev = Device::new(
-        Link::new(Tap::new(), LinkTiming::default()),
-        Robot::default(),
-        SupervisorConfig::default(),
-    );
+    let mut dev = tapped();
     let mut now_us = 0;
     let here = [dissector_device::protocol::MotorTarget {
         position_counts: 0,
@@ -764,15 +775,7 @@ fn a_new_gear_direction_re_anchors_the_sensor_check() {
         now_us: 0,
     };
     r.run(20, None);
-    r.dev.set_sensor_check(Some(SensorCheck {
-        backlash_deg: [0.5; 6],
-        tolerance_deg: 1.0,
-        skew_us: 2000.0,
-        persist_us: 100_000,
-        ranges: false,
-        range_margin_mm: 0.5,
-        range_margin_deg: 5.0,
-    }));
+    r.dev.set_sensor_check(Some(encoder_check()));
     r.run(20, None);
     // the calibration's finding: the proximal spline turns against its motor
     let mut measured = Robot::default();
@@ -794,20 +797,17 @@ fn a_new_gear_direction_re_anchors_the_sensor_check() {
 /// paths (joints and raw), and sends none on a link that is not connected.
 #[test]
 fn heartbeats_keep_the_session_at_their_period_and_none_go_to_a_lost_link() {
-    let mut dev = Device::new(
-        Link::new(Tap::new(), LinkTiming::default()),
-        Robot::default(),
-        SupervisorConfig::default(),
-    );
+    let mut dev = tapped();
     let mut now_us = 0;
     for _ in 0..100 {
         now_us += TICK_US;
         dev.tick(now_us, None);
     }
     assert_eq!(dev.snapshot().link, LinkState::Connected);
-    for raw in [false, true] {
+    // heartbeats sent in `ms` of ticks, on the joints' path or the raw one
+    let mut heartbeats_in = |dev: &mut Device<Tap>, ms: u64, raw: bool| {
         let before = dev.link().transport().heartbeats_sent;
-        for _ in 0..1000 {
+        for _ in 0..ms {
             now_us += TICK_US;
             if raw {
                 dev.tick_raw(now_us, None);
@@ -815,31 +815,18 @@ fn heartbeats_keep_the_session_at_their_period_and_none_go_to_a_lost_link() {
                 dev.tick(now_us, None);
             }
         }
-        let n = dev.link().transport().heartbeats_sent - before;
+        dev.link().transport().heartbeats_sent - before
+    };
+    for raw in [false, true] {
+        let n = heartbeats_in(&mut dev, 1000, raw);
         assert!((45..=51).contains(&n), "raw {raw}: {n} heartbeats in a second");
     }
     // the line goes dead: once the link is lost, no heartbeat is sent
     dev.link_mut().transport_mut().cut = true;
-    for _ in 0..200 {
-        now_us += TICK_US;
-        dev.tick(now_us, None);
-    }
+    heartbeats_in(&mut dev, 200, false);
     assert_eq!(dev.snapshot().link, LinkState::Lost);
     for raw in [false, true] {
-        let before = dev.link().transport().heartbeats_sent;
-        for _ in 0..300 {
-            now_us += TICK_US;
-            if raw {
-                dev.tick_raw(now_us, None);
-            } else {
-                dev.tick(now_us, None);
-            }
-        }
-        assert_eq!(
-            dev.link().transport().heartbeats_sent,
-            before,
-            "raw {raw}: heartbeats to a lost link"
-        );
+        assert_eq!(heartbeats_in(&mut dev, 300, raw), 0, "raw {raw}: heartbeats to a lost link");
     }
 }
 

@@ -155,12 +155,15 @@ pub fn run(args: CalibrateArgs) -> ExitCode {
             let Some(cal) = w.calibration() else {
                 return ExitCode::from(1);
             };
+            // each zero's error against the hidden truth, output turns
+            let err_turns: [f64; 6] =
+                std::array::from_fn(|m| angle_between(cal.motors[m].zero_angle_counts, truth.magnet_zero_angle[m]) / MAGNET_CPT);
             let motors: Vec<_> = cal
                 .motors
                 .iter()
                 .enumerate()
                 .map(|(m, c)| {
-                    let err_turns = angle_between(c.zero_angle_counts, truth.magnet_zero_angle[m]) / MAGNET_CPT;
+                    let err_turns = err_turns[m];
                     let (error, unit_name) = match m {
                         2 => (err_turns * robot.transmission.proximal.lead_pitch_mm, "mm"),
                         5 => (err_turns * robot.transmission.distal.lead_pitch_mm, "mm"),
@@ -194,8 +197,7 @@ pub fn run(args: CalibrateArgs) -> ExitCode {
             ]
             .iter()
             .map(|&(s, seg, tr)| {
-                let turns = |m: usize| angle_between(cal.motors[m].zero_angle_counts, truth.magnet_zero_angle[m]) / MAGNET_CPT;
-                let pull_mm = (turns(3 * s + 1) - turns(3 * s)) * tr.thread_pitch_mm;
+                let pull_mm = (err_turns[3 * s + 1] - err_turns[3 * s]) * tr.thread_pitch_mm;
                 seg.theta_from_pull(pull_mm).to_degrees()
             })
             .collect();

@@ -25,7 +25,7 @@ struct Uniforms {
     cam_z: vec4<f32>,
     // x: tan(vertical fov / 2), y: aspect (w / h), z: light falloff (mm), w: far (mm)
     optics: vec4<f32>,
-    // x, y: image size in pixels; z: 1 = geometry output (tests); w: 1 when
+    // x, y: image size in pixels; z: unused; w: 1 when
     // the camera is in the lumen's free space (the same for every pixel)
     image: vec4<f32>,
     // xyz: clot centre, w: clot radius (0: no clot)
@@ -35,8 +35,20 @@ struct Uniforms {
     vessels: array<Vessel, 8>,
 };
 
-// read-only storage rather than uniform: see app/src/endoscope.rs
-@group(0) @binding(0) var<storage, read> u: Uniforms;
+// The phantom's number of vessels, fixed for the pipeline: its loops then
+// have constant bounds, are unrolled, and index the vessels statically.
+override VESSELS: u32 = 8u;
+// The geometry output (tests) rather than the lit image: a pipeline of its own.
+override GEOMETRY: bool = false;
+
+// A uniform buffer: on lavapipe (Mesa's software Vulkan) its loads are
+// cheap, where a storage buffer's cost every pixel dozens of bounds-checked
+// reads (the whole image three times dearer). But lavapipe compiles the
+// shader anew, at every draw, when a branch or a loop's end depends on
+// uniform values alone (it inlines them): nothing here does. The loops'
+// ends are pipeline constants, and what the parameters choose (the
+// red-out, the clot) is a `select` or one condition with the pixel's own.
+@group(0) @binding(0) var<uniform> u: Uniforms;
 
 @vertex
 fn vs_main(@builtin(vertex_index) i: u32) -> @builtin(position) vec4<f32> {
@@ -118,14 +130,14 @@ fn vessel_interval(k: u32, o: vec3<f32>, d: vec3<f32>) -> vec2<f32> {
 // whose wall that is. Exact, no march.
 fn lumen_exit(o: vec3<f32>, d: vec3<f32>) -> vec2<f32> {
     var iv: array<vec2<f32>, 8>;
-    for (var k = 0u; k < u.counts.x; k++) {
+    for (var k = 0u; k < VESSELS; k++) {
         iv[k] = vessel_interval(k, o, d);
     }
     var t = 0.0;
     var wall_of = 0u;
-    for (var round = 0u; round < 9u; round++) {
+    for (var round = 0u; round < VESSELS; round++) {
         var best = t;
-        for (var k = 0u; k < u.counts.x; k++) {
+        for (var k = 0u; k < VESSELS; k++) {
             if (iv[k].x <= t + 1e-4 && iv[k].y > best) {
                 best = iv[k].y;
                 wall_of = k;
@@ -164,38 +176,27 @@ fn fs_main(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
         u.cam_z.xyz + u.cam_y.xyz * (ndc.x * tan_half * u.optics.y) + u.cam_x.xyz * (ndc.y * tan_half),
     );
     let o = u.cam_origin.xyz;
-    let geometry = u.image.z > 0.5;
-
-    if (u.image.w < 0.5) {
-        // the lens against the wall (or in the clot): a red-out
-        if (geometry) {
-            return vec4<f32>(0.0, 0.0, 0.0, 1.0);
-        }
-        return vec4<f32>(gamma(vec3<f32>(0.30, 0.03, 0.03)), 1.0);
-    }
+    // the lens against the wall (or in the clot): a red-out, chosen at the
+    // end (a branch on the parameters alone would have lavapipe compile the
+    // shader again, see the top of this file)
+    let red_out = u.image.w < 0.5;
 
     let exit = lumen_exit(o, dir);
     var t = exit.x;
     var id = u32(exit.y) + 1u;
-    if (u.clot.w > 0.0) {
-        let ci = sphere_interval(o, dir, u.clot.xyz, u.clot.w);
-        if (ci.x <= ci.y && ci.x > 0.0 && ci.x < t) {
-            t = ci.x;
-            id = 15u;
-        }
+    // no clot: its radius is 0 (`&`, not `&&`: one condition of the pixel's)
+    let ci = sphere_interval(o, dir, u.clot.xyz, u.clot.w);
+    if ((u.clot.w > 0.0) & (ci.x <= ci.y) & (ci.x > 0.0) & (ci.x < t)) {
+        t = ci.x;
+        id = 15u;
     }
     let hit = t < u.optics.w;
-    if (!hit) {
-        if (geometry) {
-            return vec4<f32>(0.0, 1.0, 1.0, 1.0);
-        }
-        return vec4<f32>(0.0, 0.0, 0.0, 1.0);
-    }
     let p = o + dir * t;
-    if (geometry) {
+    if (GEOMETRY) {
         // r: surface id / 255; g, b: distance in 0.01 mm, high and low byte
         let d = u32(clamp(t * 100.0, 0.0, 65535.0));
-        return vec4<f32>(f32(id) / 255.0, f32(d >> 8u) / 255.0, f32(d & 255u) / 255.0, 1.0);
+        let g = vec4<f32>(f32(id) / 255.0, f32(d >> 8u) / 255.0, f32(d & 255u) / 255.0, 1.0);
+        return select(select(vec4<f32>(0.0, 1.0, 1.0, 1.0), g, hit), vec4<f32>(0.0, 0.0, 0.0, 1.0), red_out);
     }
 
     // the normal, into the lumen: towards the vessel's axis, or out of the clot
@@ -233,5 +234,6 @@ fn fs_main(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
     // the lens' vignette
     let v = length(ndc * vec2<f32>(u.optics.y, 1.0)) / max(u.optics.y, 1.0);
     c *= 1.0 - 0.55 * smoothstep(0.6, 1.42, v);
-    return vec4<f32>(gamma(c), 1.0);
+    let lit = select(vec3<f32>(0.0), gamma(c), hit);
+    return vec4<f32>(select(lit, gamma(vec3<f32>(0.30, 0.03, 0.03)), red_out), 1.0);
 }

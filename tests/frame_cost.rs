@@ -76,6 +76,35 @@ fn milliseconds_per_console_frame() {
             1000.0 / ms[ms.len() / 2]
         );
     }
+    // the frame's parts at full resolution: egui alone, then with each
+    // view's paint callback (the 3D view's right of the video panel's)
+    let parts = [
+        ("egui alone", Part::Egui),
+        ("egui and the 3D view", Part::With3d),
+        ("egui and the simulated endoscope", Part::WithEndoscope),
+        ("the whole frame", Part::All),
+    ];
+    let mut medians = Vec::new();
+    for (what, part) in parts {
+        let mut ms = Vec::new();
+        for _ in 0..20 {
+            h.step();
+            h.state_mut().set_resolution_rung(0);
+            let t = Instant::now();
+            draw_part(&rs, &h.ctx, h.output(), &view, part);
+            ms.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        ms.sort_by(f64::total_cmp);
+        medians.push((what, ms[ms.len() / 2]));
+    }
+    let egui_ms = medians[0].1;
+    println!(
+        "frame parts at rung 0: egui alone {egui_ms:.1} ms; the 3D view's callback +{:.1} ms; the simulated endoscope's +{:.1} ms; the whole frame {:.1} ms: {:.0} frames a second at most",
+        medians[1].1 - egui_ms,
+        medians[2].1 - egui_ms,
+        medians[3].1,
+        1000.0 / medians[3].1
+    );
     h.state_mut().set_resolution_rung(2);
     let (mut ui_ms, mut ms) = (Vec::new(), Vec::new());
     for _ in 0..40 {
@@ -118,13 +147,50 @@ fn milliseconds_per_console_frame() {
     );
 }
 
+/// What of a frame [`draw_part`] draws.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Part {
+    /// egui's meshes, no paint callback
+    Egui,
+    /// and the 3D view's callback (the one right of the other)
+    With3d,
+    /// and the simulated endoscope's
+    WithEndoscope,
+    All,
+}
+
 /// Tessellates and draws one frame into `view` as eframe would, and waits for the adapter.
 fn draw(rs: &egui_wgpu::RenderState, ctx: &egui::Context, output: &egui::FullOutput, view: &wgpu::TextureView) {
+    draw_part(rs, ctx, output, view, Part::All);
+}
+
+/// [`draw`], of `part` of the frame only.
+fn draw_part(rs: &egui_wgpu::RenderState, ctx: &egui::Context, output: &egui::FullOutput, view: &wgpu::TextureView, part: Part) {
     let screen = egui_wgpu::ScreenDescriptor {
         pixels_per_point: 1.0,
         size_in_pixels: [1280, 800],
     };
-    let prims = ctx.tessellate(output.shapes.clone(), 1.0);
+    let mut prims = ctx.tessellate(output.shapes.clone(), 1.0);
+    let callbacks_left: Vec<f32> = prims
+        .iter()
+        .filter_map(|p| match &p.primitive {
+            egui::epaint::Primitive::Callback(c) => Some(c.rect.left()),
+            egui::epaint::Primitive::Mesh(_) => None,
+        })
+        .collect();
+    let rightmost = callbacks_left.iter().copied().fold(f32::MIN, f32::max);
+    prims.retain(|p| match &p.primitive {
+        egui::epaint::Primitive::Mesh(_) => true,
+        egui::epaint::Primitive::Callback(c) => {
+            let is_3d = c.rect.left() == rightmost;
+            match part {
+                Part::Egui => false,
+                Part::With3d => is_3d,
+                Part::WithEndoscope => !is_3d,
+                Part::All => true,
+            }
+        }
+    });
     let mut renderer = rs.renderer.write();
     let mut encoder = rs.device.create_command_encoder(&wgpu::CommandEncoderDescriptor::default());
     let user = renderer.update_buffers(&rs.device, &rs.queue, &mut encoder, &prims, &screen);

@@ -44,7 +44,11 @@ pub enum Output {
 }
 
 pub struct EndoscopeRenderer {
-    pipeline: wgpu::RenderPipeline,
+    module: wgpu::ShaderModule,
+    layout: wgpu::PipelineLayout,
+    /// A pipeline for each number of vessels and output drawn so far (the
+    /// shader's loops are fixed by pipeline constants).
+    pipelines: Vec<((u32, Output), wgpu::RenderPipeline)>,
     uniforms: wgpu::Buffer,
     bind_group: wgpu::BindGroup,
     /// Two images, drawn in turn: the one the screen may still be showing
@@ -89,24 +93,26 @@ impl EndoscopeRenderer {
             label: Some("endoscope.wgsl"),
             source: wgpu::ShaderSource::Wgsl(ENDOSCOPE_WGSL.into()),
         });
-        // A storage buffer, not a uniform one: lavapipe (the software
-        // Vulkan) compiles a new shader variant for new uniform values that
-        // steer control flow, and the camera moves every frame.
+        // A uniform buffer: on lavapipe (the software Vulkan) a storage
+        // buffer's loads made the image three times dearer. The shader
+        // keeps lavapipe from compiling it anew for new uniform values (its
+        // top comment says how).
         let (bgl, uniforms, bind_group) = gpu::buffer_binding(
             device,
             "endoscope parameters",
             std::mem::size_of::<Uniforms>() as u64,
             wgpu::ShaderStages::FRAGMENT,
-            true,
+            false,
         );
         let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
             label: Some("endoscope"),
             bind_group_layouts: &[Some(&bgl)],
             immediate_size: 0,
         });
-        let pipeline = gpu::fullscreen_pipeline(device, &layout, &module, FORMAT, "endoscope");
         Self {
-            pipeline,
+            module,
+            layout,
+            pipelines: Vec::new(),
             uniforms,
             bind_group,
             targets: Vec::new(),
@@ -147,7 +153,7 @@ impl EndoscopeRenderer {
             bind_group_layouts: &[Some(&layout)],
             immediate_size: 0,
         });
-        let pipeline = gpu::fullscreen_pipeline(device, &pl, &module, format, "video blit");
+        let pipeline = gpu::fullscreen_pipeline(device, &pl, &module, format, "video blit", &[]);
         let sampler = gpu::linear_sampler(device, "video blit");
         let params = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("video blit"),
@@ -247,12 +253,31 @@ impl EndoscopeRenderer {
         true
     }
 
+    /// The pipeline for `vessels` vessels and `output`, made the first time.
+    fn pipeline(&mut self, device: &wgpu::Device, vessels: u32, output: Output) -> usize {
+        if let Some(k) = self.pipelines.iter().position(|(key, _)| *key == (vessels, output)) {
+            return k;
+        }
+        let geometry = if output == Output::Geometry { 1.0 } else { 0.0 };
+        let p = gpu::fullscreen_pipeline(
+            device,
+            &self.layout,
+            &self.module,
+            FORMAT,
+            "endoscope",
+            &[("VESSELS", f64::from(vessels)), ("GEOMETRY", geometry)],
+        );
+        self.pipelines.push(((vessels, output), p));
+        self.pipelines.len() - 1
+    }
+
     /// Records the view of a camera at `base_from_camera` (z the optical
     /// axis, x image up) into image `which` (0 or 1) of `encoder` (the
     /// images must exist, see [`Self::ensure_target`]).
     #[allow(clippy::too_many_arguments)]
     pub fn encode(
         &mut self,
+        device: &wgpu::Device,
         queue: &wgpu::Queue,
         encoder: &mut wgpu::CommandEncoder,
         phantom: &Phantom,
@@ -261,6 +286,8 @@ impl EndoscopeRenderer {
         output: Output,
         which: usize,
     ) {
+        let count = phantom.vessels.len().min(MAX_VESSELS) as u32;
+        let pipeline = self.pipeline(device, count, output);
         let Some((tex, view)) = self.targets.get(which) else { return };
         self.current = which;
         let size = (tex.width(), tex.height());
@@ -286,7 +313,7 @@ impl EndoscopeRenderer {
             image: [
                 size.0 as f32,
                 size.1 as f32,
-                if output == Output::Geometry { 1.0 } else { 0.0 },
+                0.0,
                 if phantom.free_mm(&nalgebra::Point3::from(base_from_camera.translation.vector)) > 0.0 {
                     1.0
                 } else {
@@ -294,7 +321,7 @@ impl EndoscopeRenderer {
                 },
             ],
             clot: phantom.clot.map_or([0.0; 4], |c| v4(&c.center_in_base.coords, c.radius_mm)),
-            counts: [phantom.vessels.len().min(MAX_VESSELS) as u32, 0, 0, 0],
+            counts: [count, 0, 0, 0],
             vessels,
         };
         queue.write_buffer(&self.uniforms, 0, bytemuck::bytes_of(&u));
@@ -315,7 +342,7 @@ impl EndoscopeRenderer {
             occlusion_query_set: None,
             multiview_mask: None,
         });
-        pass.set_pipeline(&self.pipeline);
+        pass.set_pipeline(&self.pipelines[pipeline].1);
         pass.set_bind_group(0, &self.bind_group, &[]);
         pass.draw(0..3, 0..1);
         drop(pass);
@@ -338,7 +365,7 @@ impl EndoscopeRenderer {
         self.ensure_target(device, settings);
         let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("endoscope") });
         let next = (self.current + 1) % 2;
-        self.encode(queue, &mut enc, phantom, base_from_camera, settings, output, next);
+        self.encode(device, queue, &mut enc, phantom, base_from_camera, settings, output, next);
         queue.submit([enc.finish()]);
     }
 

@@ -105,6 +105,7 @@ pub fn fullscreen_pipeline(
     module: &wgpu::ShaderModule,
     format: wgpu::TextureFormat,
     label: &str,
+    constants: &[(&str, f64)],
 ) -> wgpu::RenderPipeline {
     device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
         label: Some(label),
@@ -126,7 +127,10 @@ pub fn fullscreen_pipeline(
                 blend: None,
                 write_mask: wgpu::ColorWrites::ALL,
             })],
-            compilation_options: wgpu::PipelineCompilationOptions::default(),
+            compilation_options: wgpu::PipelineCompilationOptions {
+                constants,
+                ..Default::default()
+            },
         }),
         multiview_mask: None,
         cache: None,

@@ -167,7 +167,7 @@ impl SceneRenderer {
                 bind_group_layouts: &[Some(&layout)],
                 immediate_size: 0,
             });
-            let pipeline = fullscreen_pipeline(device, &pl, &module, format, "blit");
+            let pipeline = fullscreen_pipeline(device, &pl, &module, format, "blit", &[]);
             let sampler = linear_sampler(device, "blit");
             Blit {
                 pipeline,

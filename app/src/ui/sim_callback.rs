@@ -56,7 +56,7 @@ impl egui_wgpu::CallbackTrait for SimCallback {
                 // images, drawn now (a size changes only with a draw)
                 let began = Instant::now();
                 r.ensure_target(device, settings);
-                r.encode(queue, encoder, phantom, pose, settings, Output::Image, *which);
+                r.encode(device, queue, encoder, phantom, pose, settings, Output::Image, *which);
                 cpu_ms = Some(began.elapsed().as_secs_f64() * 1e3);
             }
             r.place(queue, &self.placement);

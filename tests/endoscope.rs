@@ -1,7 +1,8 @@
 //! The simulated endoscope, headless on the software rasteriser: from a known
 //! pose on the main branch's axis, the shader's geometry matches the
 //! phantom's own ray cast pixel by pixel, each branch opening appears where
-//! the geometry puts it, and the lit image shows the clot and the falloff.
+//! the geometry puts it, and the lit image shows the clot and the falloff;
+//! at full resolution, the images are the reference shader's.
 
 use dissector_console::config::video::EndoscopeSettings;
 use dissector_console::ui::endoscope::{EndoscopeRenderer, Output};
@@ -254,4 +255,80 @@ fn the_endoscope_pass_is_timed_by_the_adapter_s_timestamps() {
     let large = median(&mut r, 256);
     eprintln!("endoscope pass on the GPU: {small:.2} ms at 64x64, {large:.2} ms at 256x256");
     assert!(large > 2.0 * small, "sixteen times the pixels: {small} -> {large} ms");
+}
+
+// The images at full resolution, pixel for pixel against reference images
+// drawn by the shader before it was made cheaper (issue 18: a uniform
+// buffer, loops fixed by pipeline constants, selects for what the
+// parameters choose). Four poses along the tour's places, the lit image and
+// the geometry. The references are `assets/reference/endoscope/*.png`; with
+// `DISSECTOR_WRITE_REFERENCE=dir` the test writes its images there instead
+// (how the references were made, by the build before the change).
+
+/// The poses: on the main axis looking up; off the axis, obliquely at the
+/// wall and the openings; in branch C at the clot; in branch A looking back
+/// into the main branch.
+fn poses(phantom: &Phantom) -> Vec<(&'static str, Isometry3<f64>)> {
+    let c = &phantom.vessels[3];
+    let clot = phantom.clot.expect("the shipped phantom has a clot");
+    let in_c = c.from_in_base + c.direction() * 12.0;
+    let a = &phantom.vessels[1];
+    let in_a = a.from_in_base + a.direction() * 14.0;
+    vec![
+        ("main-axis", camera(Point3::new(0.0, 0.0, 10.0), Vector3::z(), Vector3::x())),
+        (
+            "oblique",
+            camera(Point3::new(5.0, -3.0, 30.0), Vector3::new(0.5, 0.3, 1.0), Vector3::x()),
+        ),
+        ("clot", camera(in_c, clot.center_in_base - in_c, Vector3::z())),
+        ("branch-a", camera(in_a, -a.direction(), Vector3::z())),
+    ]
+}
+
+fn reference_dir() -> std::path::PathBuf {
+    std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/reference/endoscope")
+}
+
+#[test]
+fn the_full_resolution_images_are_the_reference_shader_s() {
+    let (device, queue) = gpu();
+    let phantom = Phantom::default();
+    // the console's own size: what the frame budget's finest rung draws
+    let s = EndoscopeSettings::default();
+    let write = std::env::var_os("DISSECTOR_WRITE_REFERENCE").map(std::path::PathBuf::from);
+    let mut r = EndoscopeRenderer::new(&device);
+    for (name, pose) in poses(&phantom) {
+        for out in [Output::Image, Output::Geometry] {
+            r.render(&device, &queue, &phantom, &pose, &s, out);
+            let (w, h, px) = read_rgba(&device, &queue, r.texture().expect("drawn")).expect("read back");
+            let file = format!("{name}-{}.png", if out == Output::Image { "image" } else { "geometry" });
+            if let Some(dir) = &write {
+                image::RgbaImage::from_raw(w, h, px)
+                    .expect("sized")
+                    .save(dir.join(&file))
+                    .expect("written");
+                continue;
+            }
+            let reference = image::open(reference_dir().join(&file)).expect("the reference image").into_rgba8();
+            assert_eq!((w, h), reference.dimensions(), "{file}");
+            // f32 rounding may part the two shaders at a grazing ray on an
+            // opening's rim: a pixel in a thousand may differ, the rest by at
+            // most 2 of 255 a channel
+            let mut off = 0usize;
+            let mut worst = 0u8;
+            for (a, b) in px.chunks(4).zip(reference.as_raw().chunks(4)) {
+                let d = a.iter().zip(b).map(|(x, y)| x.abs_diff(*y)).max().unwrap_or(0);
+                worst = worst.max(d);
+                if d > 1 {
+                    off += 1;
+                }
+            }
+            let total = (w * h) as usize;
+            assert!(
+                off * 1000 <= total,
+                "{file}: {off} of {total} pixels differ by more than 1 (worst {worst})"
+            );
+            println!("{file}: {off} of {total} pixels differ by more than 1 (worst {worst})");
+        }
+    }
 }

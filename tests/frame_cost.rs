@@ -84,19 +84,25 @@ fn milliseconds_per_console_frame() {
         ("egui and the simulated endoscope", Part::WithEndoscope),
         ("the whole frame", Part::All),
     ];
-    let mut medians = Vec::new();
-    for (what, part) in parts {
-        let mut ms = Vec::new();
-        for _ in 0..20 {
+    // in turn, frame by frame, so that a slow spell of the machine falls on each part alike
+    let mut ms = vec![Vec::new(); parts.len()];
+    for _ in 0..40 {
+        for (k, (_, part)) in parts.iter().enumerate() {
             h.step();
             h.state_mut().set_resolution_rung(0);
             let t = Instant::now();
-            draw_part(&rs, &h.ctx, h.output(), &view, part);
-            ms.push(t.elapsed().as_secs_f64() * 1e3);
+            draw_part(&rs, &h.ctx, h.output(), &view, *part);
+            ms[k].push(t.elapsed().as_secs_f64() * 1e3);
         }
-        ms.sort_by(f64::total_cmp);
-        medians.push((what, ms[ms.len() / 2]));
     }
+    let medians: Vec<(&str, f64)> = parts
+        .iter()
+        .zip(&mut ms)
+        .map(|((what, _), v)| {
+            v.sort_by(f64::total_cmp);
+            (*what, v[v.len() / 2])
+        })
+        .collect();
     let egui_ms = medians[0].1;
     println!(
         "frame parts at rung 0: egui alone {egui_ms:.1} ms; the 3D view's callback +{:.1} ms; the simulated endoscope's +{:.1} ms; the whole frame {:.1} ms: {:.0} frames a second at most",

@@ -110,6 +110,60 @@ pub const DISTAL_COLOR: [f32; 4] = [0.95, 0.70, 0.25, 1.0];
 pub const TOOL_COLOR: [f32; 4] = [0.6, 0.9, 0.6, 1.0];
 pub const GHOST_COLOR: [f32; 4] = [0.35, 0.75, 1.0, 0.35];
 
+/// The most a tube's frame turns between two of its rings, radians (3°).
+const RING_TURN_RAD: f64 = 0.052;
+/// The farthest a backbone point left out may lie from the chord between
+/// the rings around it, mm: a twentieth of a pixel of the 3D view at its
+/// full size, and a third of the error of the tube's own sixteen facets.
+const RING_CHORD_MM: f64 = 0.01;
+
+/// The backbone points a tube needs rings at: the ends, both sides of a
+/// change of section (its colour and radius), and wherever the next point
+/// would turn the frame by more than [`RING_TURN_RAD`] since the last ring
+/// or leave a point between them more than [`RING_CHORD_MM`] off the chord.
+/// A straight run needs only its ends: a triangle costs a software
+/// rasteriser about a microsecond whatever its size, and the straight
+/// lengths held most of them.
+fn rings_of(backbone: &[BackbonePoint]) -> Vec<&BackbonePoint> {
+    let at = |k: usize| backbone[k].base_from_point.translation.vector;
+    // the chord from point i to point j leaves every point between within the bound
+    let chord_holds = |i: usize, j: usize| {
+        let (a, b) = (at(i), at(j));
+        let ab = b - a;
+        let len2 = ab.norm_squared();
+        (i + 1..j).all(|k| {
+            let t = if len2 > 0.0 {
+                ((at(k) - a).dot(&ab) / len2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            (a + ab * t - at(k)).norm() <= RING_CHORD_MM
+        })
+    };
+    let mut rings: Vec<usize> = Vec::with_capacity(backbone.len());
+    for i in 0..backbone.len() {
+        let section_change = |j: usize| backbone.get(j).is_some_and(|q| q.section != backbone[i].section);
+        let keep = match rings.last() {
+            None => true,
+            Some(&last) => {
+                i + 1 == backbone.len()
+                    || section_change(i + 1)
+                    || (i > 0 && section_change(i - 1))
+                    || backbone[last]
+                        .base_from_point
+                        .rotation
+                        .angle_to(&backbone[i + 1].base_from_point.rotation)
+                        > RING_TURN_RAD
+                    || !chord_holds(last, i + 1)
+            }
+        };
+        if keep {
+            rings.push(i);
+        }
+    }
+    rings.into_iter().map(|k| &backbone[k]).collect()
+}
+
 impl Scene {
     /// A tube swept along a backbone, at each section's outer radius.
     pub fn tube(
@@ -121,8 +175,9 @@ impl Scene {
     ) {
         const SIDES: usize = 16;
         let out = if translucent { &mut self.translucent } else { &mut self.opaque };
-        for w in backbone.windows(2) {
-            let (a, b) = (&w[0], &w[1]);
+        let rings = rings_of(backbone);
+        for w in rings.windows(2) {
+            let (a, b) = (w[0], w[1]);
             let section = b.section;
             let r = radius_mm(section);
             let c = color(section);
@@ -290,4 +345,61 @@ pub fn project(camera: &OrbitCamera, size: (u32, u32), p: &Point3<f64>) -> Optio
     }
     let (x, y) = (c.x / c.w, c.y / c.w);
     Some(((x + 1.0) * 0.5 * f64::from(size.0), (1.0 - y) * 0.5 * f64::from(size.1)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dissector_core::{Joints, Robot};
+
+    /// Every backbone point left out lies within 0.01 mm of the chord
+    /// between the rings around it; the ends and each change of section
+    /// are rings; a bent tube keeps rings on its bends, a straight one
+    /// only a few.
+    #[test]
+    fn the_rings_follow_the_backbone_within_a_hundredth_of_a_millimetre() {
+        let robot = Robot::default();
+        let bent = Joints {
+            q_p_mm: 20.0,
+            d_p_mm: 1.4,
+            phi_p_rad: 0.7,
+            q_d_mm: 12.0,
+            d_d_mm: 2.0,
+            phi_d_rad: -1.1,
+        };
+        for (joints, most_rings) in [(bent, usize::MAX), (Joints::default(), 8)] {
+            let backbone = robot.backbone(&joints, 0.8);
+            let rings = rings_of(&backbone);
+            assert!(rings.len() <= most_rings, "{} rings of {} points", rings.len(), backbone.len());
+            assert!(std::ptr::eq(rings[0], &backbone[0]) && std::ptr::eq(*rings.last().unwrap(), backbone.last().unwrap()));
+            let index = |p: &BackbonePoint| backbone.iter().position(|q| std::ptr::eq(q, p)).unwrap();
+            for w in rings.windows(2) {
+                let (i, j) = (index(w[0]), index(w[1]));
+                let (a, b) = (w[0].base_from_point.translation.vector, w[1].base_from_point.translation.vector);
+                for p in &backbone[i + 1..j] {
+                    let x = p.base_from_point.translation.vector;
+                    let t = ((x - a).dot(&(b - a)) / (b - a).norm_squared()).clamp(0.0, 1.0);
+                    let off = (a + (b - a) * t - x).norm();
+                    assert!(off < 0.01, "point {} is {off} mm off the chord", index(p));
+                    assert_eq!(p.section, w[1].section, "a change of section inside a segment");
+                }
+            }
+            for k in 1..backbone.len() {
+                if backbone[k].section != backbone[k - 1].section {
+                    assert!(
+                        rings.iter().any(|r| std::ptr::eq(*r, &backbone[k - 1])) && rings.iter().any(|r| std::ptr::eq(*r, &backbone[k]))
+                    );
+                }
+            }
+            if joints == bent {
+                assert!(
+                    rings.len() > 10 && rings.len() < backbone.len(),
+                    "{} of {}",
+                    rings.len(),
+                    backbone.len()
+                );
+            }
+            println!("{} rings of {} backbone points", rings.len(), backbone.len());
+        }
+    }
 }

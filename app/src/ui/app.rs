@@ -78,10 +78,9 @@ impl ConsoleApp {
     ) -> Self {
         let mut view3d = View3d::new(robot.clone(), wgpu, &video.phantom, video.simulated.fov_deg.to_radians(), demo);
         let mut panel = VideoPanel::new(video, demo, clock, wgpu);
-        // a software rasteriser starts with the endoscope at half its size
-        // (a quarter of the pixels), a GPU at full; the budget moves on from there
-        let cpu = wgpu.is_some_and(|rs| rs.adapter.get_info().device_type == wgpu::DeviceType::Cpu);
-        let budget = FrameBudget::new(FRAME_BUDGET_MS, if cpu { 2 } else { 0 });
+        // full resolution first, on a software rasteriser too (since issue 18
+        // its views cost 8 ms a frame there); the budget moves on from there
+        let budget = FrameBudget::new(FRAME_BUDGET_MS, 0);
         view3d.set_resolution(budget.resolution().view3d);
         panel.set_sim_resolution(budget.resolution().endoscope);
         if let Some(rs) = wgpu {

@@ -18,11 +18,12 @@ pub struct Resolution {
 }
 
 /// From full resolution down to the coarsest the screen accepts. The
-/// simulated endoscope goes first: on a software rasteriser it is what
-/// costs (`tests/frame_cost.rs`, `milliseconds_per_view_and_resolution`,
-/// llvmpipe on 2 cores: the endoscope 32 ms at 320×320 px, 17.5 ms at
-/// 240×240, 8.2 ms at 160×160; the 3D view 2.9 ms at full size, 1.1 ms at a
-/// quarter), so the 3D view keeps its sharpness longest; at worst the
+/// simulated endoscope goes first: its cost is per pixel, where the 3D
+/// view's is mostly its triangles and clears (`tests/frame_cost.rs`,
+/// `milliseconds_per_view_and_resolution`, lavapipe on 2 cores of an AMD
+/// EPYC: the endoscope 5.1 ms at 320×320 px, 2.8 ms at 240×240, 1.4 ms at
+/// 160×160, 0.9 ms at 112×112; the 3D view 3.4 ms at full size, 2.2 ms at a
+/// third), so the 3D view keeps its sharpness longest; at worst the
 /// endoscope at about a third of its size and the 3D view at a third.
 pub const LADDER: [Resolution; 7] = [
     Resolution {
@@ -162,8 +163,9 @@ mod tests {
     use super::*;
 
     /// A frame's cost on a slow machine: egui's own part plus the views'
-    /// pixels (what `frame_cost` measured here: the 3D view 2.9 ms at full
-    /// resolution, the endoscope 32 ms).
+    /// pixels (what `frame_cost` measured on lavapipe before issue 18 made
+    /// the endoscope cheaper: the 3D view 2.9 ms at full resolution, the
+    /// endoscope 32 ms).
     fn cost(r: Resolution) -> f64 {
         12.0 + 2.9 * f64::from(r.view3d * r.view3d) + 32.0 * f64::from(r.endoscope * r.endoscope)
     }

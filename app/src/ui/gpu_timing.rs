@@ -168,13 +168,24 @@ fn median_p90(v: &mut [f64]) -> Option<(f64, f64)> {
     Some((v[v.len() / 2], v[(v.len() * 9 / 10).min(v.len() - 1)]))
 }
 
+/// Passes kept for a summary at most (a minute and more at 60 frames a
+/// second): without `--frame-stats` nobody asks for one, and the figures
+/// must not grow for as long as the console runs.
+pub const KEPT: usize = 4096;
+
 impl Costs {
     /// One frame's figures: the passes its timer read back (none without
     /// timestamps), and the CPU time to encode this frame's pass, if drawn.
+    /// Past [`KEPT`] figures, the older half goes.
     pub fn record(&mut self, gpu_ms: Option<Vec<f64>>, cpu_ms: Option<f64>) {
         self.timestamps = gpu_ms.is_some();
         self.gpu_ms.extend(gpu_ms.unwrap_or_default());
         self.cpu_ms.extend(cpu_ms);
+        for v in [&mut self.gpu_ms, &mut self.cpu_ms] {
+            if v.len() > KEPT {
+                v.drain(..v.len() - KEPT / 2);
+            }
+        }
     }
 
     /// In words, then cleared for the next stretch.
@@ -217,5 +228,17 @@ mod tests {
             none.summary(),
             "1 drawn, no GPU timestamps on this adapter, encode 0.25 ms (p90 0.25) CPU"
         );
+    }
+
+    /// Without `--frame-stats` no summary is asked for: an hour of frames
+    /// keeps at most [`KEPT`] figures, the newest.
+    #[test]
+    fn figures_never_asked_for_do_not_grow() {
+        let mut c = Costs::default();
+        for k in 0..60 * 60 * 60 {
+            c.record(Some(vec![f64::from(k)]), Some(f64::from(k)));
+        }
+        assert!(c.gpu_ms.len() <= KEPT && c.cpu_ms.len() <= KEPT && c.cpu_ms.len() >= KEPT / 2);
+        assert_eq!(c.gpu_ms.last(), Some(&f64::from(60 * 60 * 60 - 1)));
     }
 }

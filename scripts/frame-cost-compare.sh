@@ -77,11 +77,13 @@ figures() {
         if (match($0, p "[0-9.]+")) { v = substr($0, RSTART, RLENGTH); sub(/.*[^0-9.]/, "", v); print name[i] "\t" v }
       }
     }
-    /^console frame 1280x800/ { match($0, /GPU median [0-9.]+/); split(substr($0, RSTART, RLENGTH), f, " "); print "console frame as the budget starts (rung 2)\t" f[3] }
-  ' "$1" | sed 's/test milliseconds_per_[a-z_]* \.\.\. //'
+    /^console frame 1280x800/ { match($0, /GPU median [0-9.]+/); split(substr($0, RSTART, RLENGTH), f, " "); print "console frame, the budget left free from rung 2\t" f[3] }
+  '
 }
-figures "$OUT/old" > "$OUT/old.f"
-figures "$OUT/new" > "$OUT/new.f"
+# the test harness prints "test name ... " before a test's first line
+for which in old new; do
+  sed 's/^test milliseconds_per_[a-z_]* \.\.\. //' "$OUT/$which" | figures > "$OUT/$which.f"
+done
 
 median() { sort -n | awk '{ v[NR] = $1 } END { if (NR) print v[int((NR + 1) / 2)]; else print "" }'; }
 echo

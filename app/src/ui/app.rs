@@ -241,9 +241,17 @@ impl eframe::App for ConsoleApp {
 impl ConsoleApp {
     fn ui_inner(&mut self, ui: &mut egui::Ui) {
         self.frames.push_back(Instant::now());
+        // what the views' passes cost the GPU, where the adapter says
+        let views_gpu_ms = self.wgpu.as_ref().and_then(|rs| {
+            rs.renderer
+                .write()
+                .callback_resources
+                .get_mut::<crate::ui::gpu_timing::CallbackCosts>()
+                .and_then(crate::ui::gpu_timing::CallbackCosts::take_gpu_ms)
+        });
         if let [.., a, b] = self.frames.make_contiguous()
             && !self.resolution_held
-            && self.budget.frame(b.duration_since(*a).as_secs_f64() * 1e3)
+            && self.budget.frame(b.duration_since(*a).as_secs_f64() * 1e3, views_gpu_ms)
         {
             let r = self.budget.resolution();
             self.view3d.set_resolution(r.view3d);
@@ -334,8 +342,12 @@ impl ConsoleApp {
         let r = self.budget.resolution();
         let e = self.video.sim_settings();
         let view = self.view3d.image_size().map_or(String::new(), |(w, h)| format!(" {w}×{h} px"));
+        let views = self
+            .budget
+            .views_ms()
+            .map_or(String::new(), |v| format!(", the views {v:.1} ms of it on the GPU"));
         format!(
-            "frame interval {:.0} ms for a budget of {FRAME_BUDGET_MS:.0}; 3D view at {:.0} %{view}, {} images; simulated endoscope {}×{} px",
+            "frame interval {:.0} ms{views} for a budget of {FRAME_BUDGET_MS:.0}; 3D view at {:.0} %{view}, {} images; simulated endoscope {}×{} px",
             self.budget.smoothed_ms().unwrap_or(0.0),
             r.view3d * 100.0,
             self.view3d.renders,

@@ -154,6 +154,8 @@ pub struct CallbackCosts {
 pub struct Costs {
     /// GPU time of each pass drawn, from its timestamps, ms.
     pub gpu_ms: Vec<f64>,
+    /// GPU time read back since the frame budget last took it, ms.
+    pending_gpu_ms: f64,
     /// CPU time to encode each pass, ms.
     pub cpu_ms: Vec<f64>,
     /// The adapter writes timestamps.
@@ -168,6 +170,18 @@ fn median_p90(v: &mut [f64]) -> Option<(f64, f64)> {
     Some((v[v.len() / 2], v[(v.len() * 9 / 10).min(v.len() - 1)]))
 }
 
+impl CallbackCosts {
+    /// What both views' passes read back since the last call cost the GPU,
+    /// ms (for the frame budget, once a frame); `None` when the adapter
+    /// writes no timestamps.
+    pub fn take_gpu_ms(&mut self) -> Option<f64> {
+        let ms = self.view3d.pending_gpu_ms + self.endoscope.pending_gpu_ms;
+        self.view3d.pending_gpu_ms = 0.0;
+        self.endoscope.pending_gpu_ms = 0.0;
+        (self.view3d.timestamps || self.endoscope.timestamps).then_some(ms)
+    }
+}
+
 /// Passes kept for a summary at most (a minute and more at 60 frames a
 /// second): without `--frame-stats` nobody asks for one, and the figures
 /// must not grow for as long as the console runs.
@@ -179,7 +193,9 @@ impl Costs {
     /// Past [`KEPT`] figures, the older half goes.
     pub fn record(&mut self, gpu_ms: Option<Vec<f64>>, cpu_ms: Option<f64>) {
         self.timestamps = gpu_ms.is_some();
-        self.gpu_ms.extend(gpu_ms.unwrap_or_default());
+        let gpu_ms = gpu_ms.unwrap_or_default();
+        self.pending_gpu_ms += gpu_ms.iter().sum::<f64>();
+        self.gpu_ms.extend(gpu_ms);
         self.cpu_ms.extend(cpu_ms);
         for v in [&mut self.gpu_ms, &mut self.cpu_ms] {
             if v.len() > KEPT {
@@ -217,6 +233,7 @@ mod tests {
             gpu_ms: (1..=10).map(f64::from).collect(),
             cpu_ms: vec![0.5; 10],
             timestamps: true,
+            ..Costs::default()
         };
         assert_eq!(c.summary(), "10 drawn, GPU 6.0 ms (p90 10.0), encode 0.50 ms (p90 0.50) CPU");
         assert_eq!(c.summary(), "not drawn");
@@ -240,5 +257,20 @@ mod tests {
         }
         assert!(c.gpu_ms.len() <= KEPT && c.cpu_ms.len() <= KEPT && c.cpu_ms.len() >= KEPT / 2);
         assert_eq!(c.gpu_ms.last(), Some(&f64::from(60 * 60 * 60 - 1)));
+    }
+
+    /// The frame budget takes what both views' passes cost since it last
+    /// asked, once; nothing without timestamps.
+    #[test]
+    fn the_budget_takes_the_views_gpu_time_once() {
+        let mut c = CallbackCosts::default();
+        assert_eq!(c.take_gpu_ms(), None, "no timestamps yet");
+        c.view3d.record(Some(vec![1.5, 0.5]), Some(0.2));
+        c.endoscope.record(Some(vec![2.0]), None);
+        assert_eq!(c.take_gpu_ms(), Some(4.0));
+        assert_eq!(c.take_gpu_ms(), Some(0.0), "taken");
+        let mut none = CallbackCosts::default();
+        none.view3d.record(None, Some(0.2));
+        assert_eq!(none.take_gpu_ms(), None);
     }
 }

@@ -1,6 +1,6 @@
 # The two commands of the README. Each first checks for the system packages
 # the build needs and installs what is missing.
-.PHONY: run test bench deps rtcheck imports fuzz firmware
+.PHONY: run test bench deps rtcheck imports fuzz firmware frame-compare
 
 deps:
 	@bash scripts/ensure-deps.sh
@@ -26,6 +26,13 @@ firmware: deps
 # Speed figures: criterion groups, then per-solve percentiles.
 bench: deps
 	cargo bench --locked -p dissector-core --bench kinematics
+
+# The frame-cost benchmark of an earlier build beside this one's, in one run
+# (OLD: a commit; ROUNDS of each, alternating).
+OLD ?= HEAD~1
+ROUNDS ?= 3
+frame-compare: deps
+	@bash scripts/frame-cost-compare.sh $(OLD) $(ROUNDS)
 
 # Is this computer fit to run the control loop without overruns? A minute
 # of cyclictest on the control thread's processor at the loop's period.

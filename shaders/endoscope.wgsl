@@ -30,8 +30,6 @@ struct Uniforms {
     image: vec4<f32>,
     // xyz: clot centre, w: clot radius (0: no clot)
     clot: vec4<f32>,
-    // x: number of vessels
-    counts: vec4<u32>,
     vessels: array<Vessel, 8>,
 };
 

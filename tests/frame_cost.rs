@@ -177,14 +177,13 @@ fn draw_part(rs: &egui_wgpu::RenderState, ctx: &egui::Context, output: &egui::Fu
         size_in_pixels: [1280, 800],
     };
     let mut prims = ctx.tessellate(output.shapes.clone(), 1.0);
-    let callbacks_left: Vec<f32> = prims
+    let rightmost = prims
         .iter()
         .filter_map(|p| match &p.primitive {
             egui::epaint::Primitive::Callback(c) => Some(c.rect.left()),
             egui::epaint::Primitive::Mesh(_) => None,
         })
-        .collect();
-    let rightmost = callbacks_left.iter().copied().fold(f32::MIN, f32::max);
+        .fold(f32::MIN, f32::max);
     prims.retain(|p| match &p.primitive {
         egui::epaint::Primitive::Mesh(_) => true,
         egui::epaint::Primitive::Callback(c) => {

@@ -33,13 +33,25 @@ pub struct Vessel {
     pub radius_mm: f64,
 }
 
+/// The distance from `p` to the segment from `a` to `b` (a point when they
+/// coincide), mm.
+#[must_use]
+pub fn point_to_segment_mm(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> f64 {
+    let ab = b - a;
+    let len2 = ab.norm_squared();
+    let t = if len2 > 0.0 {
+        ((p - a).dot(&ab) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (p - (a + ab * t)).norm()
+}
+
 impl Vessel {
     /// Distance from `p` to the axis segment.
     #[must_use]
     pub fn axis_distance_mm(&self, p: &Point3<f64>) -> f64 {
-        let ab = self.to_in_base - self.from_in_base;
-        let t = ((p - self.from_in_base).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
-        (p - (self.from_in_base + ab * t)).norm()
+        point_to_segment_mm(p, &self.from_in_base, &self.to_in_base)
     }
 
     /// Unit direction of the axis.

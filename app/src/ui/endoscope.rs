@@ -29,7 +29,6 @@ struct Uniforms {
     optics: [f32; 4],
     image: [f32; 4],
     clot: [f32; 4],
-    counts: [u32; 4],
     vessels: [GpuVessel; MAX_VESSELS],
 }
 
@@ -321,7 +320,6 @@ impl EndoscopeRenderer {
                 },
             ],
             clot: phantom.clot.map_or([0.0; 4], |c| v4(&c.center_in_base.coords, c.radius_mm)),
-            counts: [count, 0, 0, 0],
             vessels,
         };
         queue.write_buffer(&self.uniforms, 0, bytemuck::bytes_of(&u));

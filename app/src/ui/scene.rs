@@ -6,6 +6,7 @@
 
 use bytemuck::{Pod, Zeroable};
 use dissector_core::kinematics::{BackbonePoint, Section};
+use dissector_core::phantom::point_to_segment_mm;
 use nalgebra::{Isometry3, Matrix4, Perspective3, Point3, Vector3};
 
 /// The view's background (linear RGBA).
@@ -117,29 +118,17 @@ const RING_TURN_RAD: f64 = 0.052;
 /// full size, and a third of the error of the tube's own sixteen facets.
 const RING_CHORD_MM: f64 = 0.01;
 
-/// The backbone points a tube needs rings at: the ends, both sides of a
-/// change of section (its colour and radius), and wherever the next point
-/// would turn the frame by more than [`RING_TURN_RAD`] since the last ring
-/// or leave a point between them more than [`RING_CHORD_MM`] off the chord.
-/// A straight run needs only its ends: a triangle costs a software
-/// rasteriser about a microsecond whatever its size, and the straight
-/// lengths held most of them.
-fn rings_of(backbone: &[BackbonePoint]) -> Vec<&BackbonePoint> {
-    let at = |k: usize| backbone[k].base_from_point.translation.vector;
+/// The backbone points a tube needs rings at, by index: the ends, both
+/// sides of a change of section (its colour and radius), and wherever the
+/// next point would turn the frame by more than [`RING_TURN_RAD`] since the
+/// last ring or leave a point between them more than [`RING_CHORD_MM`] off
+/// the chord. A straight run needs only its ends: a triangle costs a
+/// software rasteriser about a microsecond whatever its size, and the
+/// straight lengths held most of them.
+fn rings_of(backbone: &[BackbonePoint]) -> Vec<usize> {
+    let at = |k: usize| Point3::from(backbone[k].base_from_point.translation.vector);
     // the chord from point i to point j leaves every point between within the bound
-    let chord_holds = |i: usize, j: usize| {
-        let (a, b) = (at(i), at(j));
-        let ab = b - a;
-        let len2 = ab.norm_squared();
-        (i + 1..j).all(|k| {
-            let t = if len2 > 0.0 {
-                ((at(k) - a).dot(&ab) / len2).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
-            (a + ab * t - at(k)).norm() <= RING_CHORD_MM
-        })
-    };
+    let chord_holds = |i: usize, j: usize| (i + 1..j).all(|k| point_to_segment_mm(&at(k), &at(i), &at(j)) <= RING_CHORD_MM);
     let mut rings: Vec<usize> = Vec::with_capacity(backbone.len());
     for i in 0..backbone.len() {
         let section_change = |j: usize| backbone.get(j).is_some_and(|q| q.section != backbone[i].section);
@@ -161,7 +150,7 @@ fn rings_of(backbone: &[BackbonePoint]) -> Vec<&BackbonePoint> {
             rings.push(i);
         }
     }
-    rings.into_iter().map(|k| &backbone[k]).collect()
+    rings
 }
 
 impl Scene {
@@ -177,7 +166,7 @@ impl Scene {
         let out = if translucent { &mut self.translucent } else { &mut self.opaque };
         let rings = rings_of(backbone);
         for w in rings.windows(2) {
-            let (a, b) = (w[0], w[1]);
+            let (a, b) = (&backbone[w[0]], &backbone[w[1]]);
             let section = b.section;
             let r = radius_mm(section);
             let c = color(section);
@@ -371,24 +360,19 @@ mod tests {
             let backbone = robot.backbone(&joints, 0.8);
             let rings = rings_of(&backbone);
             assert!(rings.len() <= most_rings, "{} rings of {} points", rings.len(), backbone.len());
-            assert!(std::ptr::eq(rings[0], &backbone[0]) && std::ptr::eq(*rings.last().unwrap(), backbone.last().unwrap()));
-            let index = |p: &BackbonePoint| backbone.iter().position(|q| std::ptr::eq(q, p)).unwrap();
+            assert!(rings[0] == 0 && *rings.last().unwrap() == backbone.len() - 1);
+            let at = |k: usize| Point3::from(backbone[k].base_from_point.translation.vector);
             for w in rings.windows(2) {
-                let (i, j) = (index(w[0]), index(w[1]));
-                let (a, b) = (w[0].base_from_point.translation.vector, w[1].base_from_point.translation.vector);
-                for p in &backbone[i + 1..j] {
-                    let x = p.base_from_point.translation.vector;
-                    let t = ((x - a).dot(&(b - a)) / (b - a).norm_squared()).clamp(0.0, 1.0);
-                    let off = (a + (b - a) * t - x).norm();
-                    assert!(off < 0.01, "point {} is {off} mm off the chord", index(p));
-                    assert_eq!(p.section, w[1].section, "a change of section inside a segment");
+                let (i, j) = (w[0], w[1]);
+                for k in i + 1..j {
+                    let off = point_to_segment_mm(&at(k), &at(i), &at(j));
+                    assert!(off < 0.01, "point {k} is {off} mm off the chord");
+                    assert_eq!(backbone[k].section, backbone[j].section, "a change of section inside a segment");
                 }
             }
             for k in 1..backbone.len() {
                 if backbone[k].section != backbone[k - 1].section {
-                    assert!(
-                        rings.iter().any(|r| std::ptr::eq(*r, &backbone[k - 1])) && rings.iter().any(|r| std::ptr::eq(*r, &backbone[k]))
-                    );
+                    assert!(rings.contains(&(k - 1)) && rings.contains(&k));
                 }
             }
             if joints == bent {

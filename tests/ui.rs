@@ -547,3 +547,42 @@ fn the_3d_view_is_drawn_again_only_when_what_it_shows_changed() {
     h.run_steps(30);
     assert_eq!(h.state().view3d_images(), before + 1, "the ghost hidden: one new image");
 }
+
+/// The joint plots drawn from histories that give egui_plot's own fit
+/// bounds of no width (in a debug build its `debug_assert!` ended the
+/// window): one sample, a constant, values 1e-17 apart, none at all.
+#[test]
+fn the_joint_plots_draw_one_sample_a_constant_and_values_a_rounding_error_apart() {
+    use dissector_console::control::contract::HistorySample;
+    use dissector_core::Joints;
+    use std::sync::Arc;
+    let c = Controller::new(demo_device(Robot::default(), 3), ControlConfig::default(), true);
+    let base = c.snapshot(0);
+    let at = |t: f64, v: f64| -> HistorySample {
+        let j = Joints {
+            q_p_mm: v,
+            d_p_mm: v,
+            phi_p_rad: v,
+            q_d_mm: v,
+            d_d_mm: v,
+            phi_d_rad: v,
+        };
+        (t, j, Some(j))
+    };
+    let histories: Vec<Vec<HistorySample>> = vec![
+        vec![],
+        vec![at(7.483_179, -2.95e-17)],
+        vec![at(7.483_179, -2.95e-17), at(7.483_179, 6.05e-18)],
+        (0..100).map(|k| at(f64::from(k) * 0.1, 2.836)).collect(),
+        (0..100).map(|k| at(f64::from(k) * 0.1, 1e-17 * f64::from(k % 2))).collect(),
+    ];
+    for history in histories {
+        let mut s = base.clone();
+        s.history = Arc::new(history.clone());
+        let mut h = Harness::builder()
+            .with_size(egui::vec2(400.0, 400.0))
+            .build_ui(move |ui| dissector_console::ui::plots::plots(ui, &s));
+        h.run_steps(3);
+        assert!(h.query_all_by_label("Proximal joints").next().is_some(), "{} samples drawn", history.len());
+    }
+}

@@ -142,9 +142,18 @@ impl CalibrationWindow {
                         .x_axis_label("mm from where the axis stood")
                         .y_axis_label("hall ADC")
                         .allow_scroll(false)
-                        .include_y(view.hall_trace.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min) - 20.0)
-                        .include_y(view.hall_trace.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min) + 1000.0)
+                        .auto_bounds(false)
+                        .allow_double_click_reset(false)
                         .show(ui, |p| {
+                            // set, not fitted by egui_plot (ui/plots.rs): a
+                            // flat trace keeps a scale of 1 000 ADC counts
+                            // from just under its lowest value
+                            let low = view.hall_trace.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min);
+                            let mut window = crate::ui::plots::fitted(view.hall_trace.iter().copied(), 0.1, 1000.0);
+                            if low.is_finite() {
+                                window.y = [window.y[0].min(low - 20.0), window.y[1].max(low + 1000.0)];
+                            }
+                            window.apply(p);
                             let pts: egui_plot::PlotPoints = view.hall_trace.iter().copied().collect();
                             p.line(egui_plot::Line::new("hall", pts).color(AMBER));
                         });

@@ -1,6 +1,6 @@
 # The two commands of the README. Each first checks for the system packages
 # the build needs and installs what is missing.
-.PHONY: run test bench deps rtcheck imports fuzz firmware frame-compare
+.PHONY: run test soak bench deps rtcheck imports fuzz firmware frame-compare
 
 deps:
 	@bash scripts/ensure-deps.sh
@@ -12,9 +12,20 @@ run: deps
 # Every test of the workspace: unit, property, integration (the real binary),
 # each benchmark once as a smoke test, and the console against the unit's
 # firmware in QEMU (device/tests/firmware.rs: REQUIRE_QEMU makes a missing
-# QEMU a failure, not a skip).
+# QEMU a failure, not a skip). Under cargo-nextest (the machine's), each
+# test a process of its own, both processors busy; without it, cargo test.
+# Never stops at the first failure: one run shows them all.
 test: deps
-	REQUIRE_QEMU=1 cargo test --workspace --all-targets --locked
+	@bash scripts/test.sh
+
+# The long versions of the tests that have one (SOAK=1), in a release
+# build, with their figures printed: a hundred power cycles in process and
+# a hundred restarts of the sim process, 20 000 cases of each fuzz property,
+# then the protocol decoder's million frames and the hostile inputs.
+FUZZ_CASES ?= 20000
+soak: deps
+	SOAK=1 FUZZ_CASES=$(FUZZ_CASES) cargo test --release --locked -p dissector-console --test it -- --nocapture power_cycle:: fuzz:: hostile::
+	cargo test --release --locked -p dissector-device --test it -- --nocapture protocol_fuzz::
 
 # The unit's firmware, both targets (firmware/, its own workspace, built for
 # thumbv7em-none-eabihf): the QEMU mps2-an386 image and the STM32G474 board;
@@ -42,12 +53,8 @@ rtcheck:
 # The import graph of app/src by folder, checked against its layers
 # (tests/architecture.rs: no circle, nothing imported upward).
 imports:
-	cargo test --locked -p dissector-console --test architecture -- --nocapture
+	cargo test --locked -p dissector-console --test it -- --nocapture architecture::
 
-# The fuzz suite at length: FUZZ_CASES cases of each property (tests/fuzz.rs),
-# then the protocol decoder's million frames and the hostile inputs.
-FUZZ_CASES ?= 20000
+# The fuzz suite at length (part of `make soak`).
 fuzz: deps
-	FUZZ_CASES=$(FUZZ_CASES) cargo test --release --locked -p dissector-console --test fuzz -- --nocapture
-	cargo test --release --locked -p dissector-device --test protocol_fuzz
-	cargo test --release --locked -p dissector-console --test hostile
+	FUZZ_CASES=$(FUZZ_CASES) cargo test --release --locked -p dissector-console --test it -- --nocapture fuzz::

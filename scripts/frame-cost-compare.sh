@@ -20,8 +20,12 @@ OUT=$(mktemp -d)
 trap 'rm -rf "$OUT"' EXIT
 
 bench_binary() { # the benchmark's executable, built in the current directory
-  cargo test --release --locked -p dissector-console --test frame_cost --no-run --message-format=json 2>/dev/null |
-    grep '"executable":"[^"]' | grep frame_cost | sed 's/.*"executable":"\([^"]*\)".*/\1/' | tail -1
+  # since issue 26 the integration tests are one binary, `it` (tests/main.rs);
+  # before, frame_cost.rs was a binary of its own
+  local target=frame_cost
+  [ -f tests/main.rs ] && target=it
+  cargo test --release --locked -p dissector-console --test "$target" --no-run --message-format=json 2>/dev/null |
+    grep '"executable":"[^"]' | grep "/$target-" | sed 's/.*"executable":"\([^"]*\)".*/\1/' | tail -1
 }
 
 old_sha=$(git rev-parse --short "$OLD_REV")
@@ -49,6 +53,8 @@ NEW_BIN=$(bench_binary)
 for k in $(seq 1 "$ROUNDS"); do
   for which in old new; do
     bin=$OLD_BIN; [ "$which" = new ] && bin=$NEW_BIN
+    # a substring filter: `milliseconds_per_` names the same tests in the
+    # old binary and in `frame_cost::` of the new one
     "$bin" --ignored --nocapture --test-threads 1 milliseconds_per_ 2>/dev/null >> "$OUT/$which" || {
       echo "frame-cost-compare: the $which benchmark failed" >&2; exit 1; }
   done

@@ -4,8 +4,9 @@
 //! given), never a panic, and in bounded time: a watchdog aborts the run,
 //! naming the input, when one case takes more than 30 s.
 //!
-//! `make test` runs 256 cases a property; `make fuzz` runs `FUZZ_CASES`
-//! (20 000 by default) of each.
+//! `make test` runs 256 cases a property (64 of a mutated recording, each
+//! a whole recording read: 0.15 s in a debug build); `make soak` runs
+//! `FUZZ_CASES` (20 000 by default) of each.
 //!
 //! The protocol decoder has its own million-frame suite
 //! (`device/tests/protocol_fuzz.rs`).
@@ -32,6 +33,14 @@ fn config() -> ProptestConfig {
         cases: cases(),
         failure_persistence: None,
         ..ProptestConfig::default()
+    }
+}
+
+/// Mutated recordings: `FUZZ_CASES` when given (`make soak`), else 64.
+fn recording_config() -> ProptestConfig {
+    ProptestConfig {
+        cases: std::env::var("FUZZ_CASES").ok().and_then(|s| s.parse().ok()).unwrap_or(64),
+        ..config()
     }
 }
 
@@ -304,32 +313,6 @@ proptest! {
     }
 
     #[test]
-    fn recordings(e in prop::collection::vec((any::<usize>(), any::<u8>(), 0..4u8), 1..6)) {
-        let mut b = recording().to_vec();
-        for &(at, v, how) in &e {
-            let n = b.len();
-            match how {
-                0 => b[at % n] = v,
-                1 => b.truncate((at % n).max(8)),
-                // a length field (opcode, then u64) made huge
-                2 => {
-                    let i = (at % (n - 9)).max(8);
-                    b[i + 1..i + 9].copy_from_slice(&(u64::MAX - u64::from(v)).to_le_bytes());
-                }
-                _ => {
-                    let i = at % n;
-                    b.splice(i..i, std::iter::repeat_n(v, 64));
-                }
-            }
-        }
-        case("recording", &e, || {
-            if let Err(e) = messages_of("r.mcap", &b) {
-                clear(&e);
-            }
-        });
-    }
-
-    #[test]
     fn arbitrary_bytes_as_a_recording(tail in prop::collection::vec(any::<u8>(), 0..256)) {
         let mut b = b"\x89MCAP0\r\n".to_vec();
         b.extend_from_slice(&tail);
@@ -448,6 +431,36 @@ proptest! {
         case("pairing key", &s, || match PairingKey::from_hex(&s) {
             Ok(_) => assert!(s.trim().len() == 64 && s.trim().chars().all(|c| c.is_ascii_hexdigit())),
             Err(e) => clear(&e),
+        });
+    }
+}
+
+proptest! {
+    #![proptest_config(recording_config())]
+
+    #[test]
+    fn recordings(e in prop::collection::vec((any::<usize>(), any::<u8>(), 0..4u8), 1..6)) {
+        let mut b = recording().to_vec();
+        for &(at, v, how) in &e {
+            let n = b.len();
+            match how {
+                0 => b[at % n] = v,
+                1 => b.truncate((at % n).max(8)),
+                // a length field (opcode, then u64) made huge
+                2 => {
+                    let i = (at % (n - 9)).max(8);
+                    b[i + 1..i + 9].copy_from_slice(&(u64::MAX - u64::from(v)).to_le_bytes());
+                }
+                _ => {
+                    let i = at % n;
+                    b.splice(i..i, std::iter::repeat_n(v, 64));
+                }
+            }
+        }
+        case("recording", &e, || {
+            if let Err(e) = messages_of("r.mcap", &b) {
+                clear(&e);
+            }
         });
     }
 }

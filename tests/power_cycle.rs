@@ -4,14 +4,12 @@
 //! and afterwards its measured joints are the tube's true ones.
 //!
 //! Over a real pseudo-terminal with the unit in this process on a simulated
-//! clock (the bytes go through the kernel; both sides step together), for a
-//! hundred seeds; and with the real `sim` process killed and started again
-//! a hundred times, each time from another seed, in real time.
+//! clock (the bytes go through the kernel; both sides step together), for
+//! ten seeds (a hundred in `make soak`); and with the real `sim` process
+//! killed and started again, each time from another seed, in real time:
+//! three restarts (a hundred, on four consoles side by side, in `make soak`).
 
-#[path = "support/bench.rs"]
-mod bench;
-
-use bench::{Bench, answer, calibration_of, homed_and_on, off, question};
+use crate::support::bench::{Bench, answer, calibration_of, homed_and_on, off, question};
 use dissector_console::control::contract::{HomingState, Intent, Snapshot};
 use dissector_console::control::controller::{ControlConfig, Controller};
 use dissector_console::unit::calibrations::{CalibrationSource, path_for};
@@ -23,12 +21,13 @@ use dissector_device::supervisor::{Device, SupervisorConfig};
 use std::path::Path;
 
 #[test]
-fn a_hundred_power_cycles_are_noticed_refused_and_homed_again() {
+fn power_cycles_are_noticed_refused_and_homed_again() {
     let dir = std::env::temp_dir().join(format!("dissector-power-cycle-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let (mut worst_mm, mut worst_deg) = (0.0f64, 0.0f64);
-    for seed in 0..100u64 {
+    let seeds = crate::support::soak_or(10, 100u64);
+    for seed in 0..seeds {
         let cfg = SimConfig {
             serial: format!("SIM-{:04}", 200 + seed % 5),
             ..SimConfig::default()
@@ -83,7 +82,7 @@ fn a_hundred_power_cycles_are_noticed_refused_and_homed_again() {
         worst_mm = worst_mm.max(mm);
         worst_deg = worst_deg.max(deg);
     }
-    eprintln!("100 power cycles homed: worst {worst_mm:.5} mm, {worst_deg:.4}° from the truth");
+    eprintln!("{seeds} power cycles homed: worst {worst_mm:.5} mm, {worst_deg:.4}° from the truth");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -332,17 +331,19 @@ fn restart_the_sim_process(worker: usize, seeds: std::ops::Range<u64>) -> (f64, 
     (worst_mm, worst_deg)
 }
 
-/// The Must-show of the bring-up: a hundred restarts of the `sim` process,
-/// each woken at a random pose from another seed, in one run (four
-/// consoles side by side, twenty-five restarts each: homing takes seconds of real
-/// time).
+/// The real `sim` process, each time woken at a random pose from another
+/// seed: three restarts under one console in `make test`; the Must-show of
+/// the bring-up, a hundred restarts in one run (four consoles side by side,
+/// twenty-five restarts each: homing takes seconds of real time), in `make
+/// soak`.
 #[test]
-fn the_sim_process_killed_and_started_again_a_hundred_times_is_homed_again_each_time() {
-    let n: usize = std::env::var("POWER_CYCLE_WORKERS").ok().and_then(|s| s.parse().ok()).unwrap_or(4);
+fn the_sim_process_killed_and_started_again_is_homed_again_each_time() {
+    let (n, restarts): (usize, u64) = crate::support::soak_or((1, 3), (4, 25));
+    let n: usize = std::env::var("POWER_CYCLE_WORKERS").ok().and_then(|s| s.parse().ok()).unwrap_or(n);
     let workers: Vec<_> = (0..n)
         .map(|w| {
             let first = 100 + 100 * w as u64;
-            std::thread::spawn(move || restart_the_sim_process(w, first..first + 25))
+            std::thread::spawn(move || restart_the_sim_process(w, first..first + restarts))
         })
         .collect();
     // every worker joined before any verdict: a worker that failed has
@@ -355,5 +356,8 @@ fn the_sim_process_killed_and_started_again_a_hundred_times_is_homed_again_each_
         mm = mm.max(a);
         deg = deg.max(b);
     }
-    eprintln!("100 restarts of the sim process homed: worst {mm:.5} mm, {deg:.4}° from its truth");
+    eprintln!(
+        "{} restarts of the sim process homed: worst {mm:.5} mm, {deg:.4}° from its truth",
+        n as u64 * restarts
+    );
 }

@@ -4,8 +4,7 @@
 //! that reader opens, missing at most the last second; one ended by SIGTERM
 //! is finished (its summary written), as is one whose display vanishes.
 
-#[path = "support/mcap_bytes.rs"]
-mod mcap_bytes;
+use crate::support::mcap_bytes;
 
 use std::path::Path;
 use std::process::Command;
@@ -263,9 +262,18 @@ fn a_display_lost_inside_an_xlib_call_ends_the_session_with_its_recording_finish
         xlib_session_until_the_display_goes(Path::new(&dir));
     }
     let dir = tmp("xlib");
+    // this test's name in the binary: its module path less the crate's name
+    let name = format!(
+        "{}::a_display_lost_inside_an_xlib_call_ends_the_session_with_its_recording_finished",
+        module_path!().split_once("::").map_or("", |(_, m)| m)
+    );
     let script = format!(
-        "'{}' --exact a_display_lost_inside_an_xlib_call_ends_the_session_with_its_recording_finished \
-         --nocapture --test-threads 1 & P=$!; sleep 3; kill $(cat /tmp/.X${{DISPLAY#:}}-lock); wait $P; echo \"exit=$?\"",
+        // the X server killed once the child's session runs and calls
+        // Xlib (a busy machine takes seconds to get there), plus a moment
+        "O='{}/child.out'; '{}' --exact {name} --nocapture --test-threads 1 > \"$O\" & P=$!; \
+         for i in $(seq 1200); do grep -q 'calling Xlib' \"$O\" && break; sleep 0.05; done; sleep 0.5; \
+         kill $(cat /tmp/.X${{DISPLAY#:}}-lock); wait $P; echo \"exit=$?\"; cat \"$O\"",
+        dir.display(),
         std::env::current_exe().unwrap().display()
     );
     let out = Command::new("xvfb-run")

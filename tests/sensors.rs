@@ -5,10 +5,7 @@
 //! the motor; the reference is dropped, so motion waits for homing again.
 //! And a tour of every joint on a sound unit raises nothing.
 
-#[path = "support/bench.rs"]
-mod bench;
-
-use bench::{Bench, calibration_of, homed_and_on};
+use crate::support::bench::{Bench, calibration_of, homed_and_on};
 use dissector_console::control::contract::Intent;
 use dissector_console::control::controller::ControlConfig;
 use dissector_console::unit::calibrations::path_for;

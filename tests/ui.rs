@@ -3,8 +3,7 @@
 //! switch, segment selection, deadman, e-stop, and the status strip
 //! reacting to each.
 
-#[path = "support/mcap_bytes.rs"]
-mod mcap_bytes;
+use crate::support::mcap_bytes;
 
 use dissector_console::control::controller::{ControlConfig, Controller};
 use dissector_console::control::stepped::{SteppedControl, tick_until_homed};

@@ -8,8 +8,7 @@
 //! tracker over a tenth of the session is refused, and so is a damaged
 //! recording, or one cut short by a kill, unless `--allow-damaged`.
 
-#[path = "support/mcap_bytes.rs"]
-mod mcap_bytes;
+use crate::support::mcap_bytes;
 
 use dissector_console::session::validation::model_track;
 use dissector_core::Robot;

@@ -1,8 +1,7 @@
 //! IK on 10 000 random reachable targets (position + direction, made by FK of
 //! random in-range joints), each solved from one fixed seed.
 
-mod common;
-use common::{SplitMix, check_in_range, random_joints};
+use crate::common::{SplitMix, check_in_range, random_joints};
 use dissector_core::{IkSolver, IkStatus, IkTarget, Joints, Robot};
 
 #[test]

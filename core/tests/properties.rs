@@ -1,7 +1,6 @@
 //! Property tests of the kinematic model (proptest).
 
-mod common;
-use common::check_in_range;
+use crate::common::check_in_range;
 use dissector_core::kinematics::joint;
 use dissector_core::{IkSolver, IkStatus, IkTarget, Joints, Robot};
 use nalgebra::Vector6;

@@ -2,6 +2,13 @@
 //! stepped together on a simulated clock; an operator who answers homing's
 //! questions from the tube's truth. Shared by the integration tests that
 //! need a whole console against a unit whose truth they can see.
+//!
+//! In lockstep: each side, before it reads, waits until every byte the
+//! other side has written has come through the kernel. A pseudo-terminal
+//! hands written bytes to the reader from a kernel worker thread, which a
+//! busy machine runs milliseconds late; without the wait a late delivery
+//! would be simulated silence (a link lost, a watchdog expired) that
+//! depends on the machine's load, not on the console.
 #![allow(dead_code)] // each test uses its part
 
 use dissector_console::control::contract::{HomingState, Intent, Snapshot};
@@ -10,11 +17,98 @@ use dissector_console::unit::calibrations::CalibrationSource;
 use dissector_core::calibration::CalibrationFile;
 use dissector_core::{Joints, Robot};
 use dissector_device::homing::{Action, HomingStatus, Question, answer_from_truth};
-use dissector_device::link::{Link, LinkTiming, SerialTransport, Transport};
-use dissector_device::server::{SerialUnitPort, UnitPort};
-use dissector_device::sim::{SimConfig, SimUnit};
+use dissector_device::link::{Link, LinkError, LinkTiming, SerialTransport, Transport, read_available};
+use dissector_device::sim::SimUnit;
 use dissector_device::supervisor::{Device, SupervisorConfig};
+use std::io::{ErrorKind, Write};
 use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+/// How long a reader waits for bytes the other side wrote: far beyond any
+/// delivery delay of a loaded machine; reached only when the writer's
+/// bytes never went out (its line full: then they were lost, as on a real
+/// line, and the step goes on without them).
+const DELIVERY_WAIT: Duration = Duration::from_secs(5);
+
+/// Reads what `read` gives into `buf` until `*got` reaches `expected` (or
+/// the wait runs out).
+fn read_until(expected: u64, got: &mut u64, buf: &mut Vec<u8>, mut read: impl FnMut(&mut Vec<u8>) -> Result<(), LinkError>) -> Result<(), LinkError> {
+    let deadline = Instant::now() + DELIVERY_WAIT;
+    loop {
+        let before = buf.len();
+        read(buf)?;
+        *got += (buf.len() - before) as u64;
+        if *got >= expected || Instant::now() >= deadline {
+            return Ok(());
+        }
+        std::thread::sleep(Duration::from_micros(20));
+    }
+}
+
+/// The console's end of the line: the console's own serial transport,
+/// counting what it hands to the line and waiting, before it reads, for
+/// every byte the unit's end wrote.
+struct LockstepTransport {
+    inner: SerialTransport,
+    sent_by_console: Arc<AtomicU64>,
+    sent_by_unit: Arc<AtomicU64>,
+    received: u64,
+}
+
+impl Transport for LockstepTransport {
+    fn send(&mut self, bytes: &[u8]) -> Result<(), LinkError> {
+        self.inner.send(bytes)?;
+        // the unit's end reads every step: the line never fills, so the
+        // transport wrote all of it
+        self.sent_by_console.fetch_add(bytes.len() as u64, Ordering::SeqCst);
+        Ok(())
+    }
+    fn recv(&mut self, now_us: u64, buf: &mut Vec<u8>) -> Result<(), LinkError> {
+        let expected = self.sent_by_unit.load(Ordering::SeqCst);
+        let inner = &mut self.inner;
+        read_until(expected, &mut self.received, buf, |b| inner.recv(now_us, b))
+    }
+    fn describe(&self) -> String {
+        self.inner.describe()
+    }
+}
+
+/// The unit's end of the line, counting what it writes and waiting, before
+/// it reads, for every byte the console's end handed to the line.
+struct LockstepUnitPort {
+    port: serialport::TTYPort,
+    sent_by_console: Arc<AtomicU64>,
+    sent_by_unit: Arc<AtomicU64>,
+    received: u64,
+}
+
+impl LockstepUnitPort {
+    /// What arrived from the console, all of it.
+    fn receive(&mut self) -> Vec<u8> {
+        let expected = self.sent_by_console.load(Ordering::SeqCst);
+        let mut buf = Vec::new();
+        let port = &mut self.port;
+        read_until(expected, &mut self.received, &mut buf, |b| read_available(port, b)).expect("the unit's end of the line reads");
+        buf
+    }
+    /// Writes `bytes`; what the line does not take is lost, as on a real
+    /// line (and not waited for).
+    fn send(&mut self, bytes: &[u8]) {
+        let mut done = 0;
+        while done < bytes.len() {
+            match self.port.write(&bytes[done..]) {
+                Ok(0) => break,
+                Ok(n) => done += n,
+                Err(e) if e.kind() == ErrorKind::Interrupted => {}
+                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => break,
+                Err(e) => panic!("the unit's end of the line: {e}"),
+            }
+        }
+        self.sent_by_unit.fetch_add(done as u64, Ordering::SeqCst);
+    }
+}
 
 /// The calibration of `unit`, as the wizard finds it (from the simulator's
 /// truth: the wizard's own tests are elsewhere).
@@ -70,7 +164,7 @@ pub fn off(m: &Joints, t: &Joints) -> (f64, f64) {
 /// together a millisecond at a time.
 pub struct Bench {
     pub console: Controller,
-    port: SerialUnitPort,
+    port: LockstepUnitPort,
     pub unit: SimUnit,
     pub t_us: u64,
     /// The unit is switched off: nothing it would say reaches the line.
@@ -93,7 +187,13 @@ impl Bench {
 
     pub fn with_config(unit: SimUnit, dir: &Path, cfg: ControlConfig) -> Self {
         let (master, slave) = serialport::TTYPort::pair().expect("a pseudo-terminal pair");
-        let transport: Box<dyn Transport> = Box::new(SerialTransport::from_port(master, "pty".into()).unwrap());
+        let (sent_by_console, sent_by_unit) = (Arc::new(AtomicU64::new(0)), Arc::new(AtomicU64::new(0)));
+        let transport: Box<dyn Transport> = Box::new(LockstepTransport {
+            inner: SerialTransport::from_port(master, "pty".into()).unwrap(),
+            sent_by_console: sent_by_console.clone(),
+            sent_by_unit: sent_by_unit.clone(),
+            received: 0,
+        });
         let dev = Device::new(
             Link::with_nonce_seed(transport, LinkTiming::default(), unit.boot_id().into()),
             Robot::default(),
@@ -102,8 +202,14 @@ impl Bench {
         let mut console = Controller::new(dev, cfg, false);
         console.set_calibration_source(CalibrationSource::Dir(dir.to_owned()));
         console.set_auto_homing(true);
-        let mut port = SerialUnitPort(slave);
-        serialport::SerialPort::set_timeout(&mut port.0, std::time::Duration::ZERO).unwrap();
+        let mut slave = slave;
+        serialport::SerialPort::set_timeout(&mut slave, Duration::ZERO).unwrap();
+        let port = LockstepUnitPort {
+            port: slave,
+            sent_by_console,
+            sent_by_unit,
+            received: 0,
+        };
         Self {
             console,
             port,
@@ -118,11 +224,9 @@ impl Bench {
         self.t_us += 1000;
         if self.off {
             // a unit switched off: what reaches the line is lost
-            let _ = self.port.receive(&mut SimUnit::calibrated(SimConfig::default(), 0));
+            let _ = self.port.receive();
         } else {
-            self.port.receive(&mut self.unit).unwrap();
-            self.unit.advance(1000);
-            self.port.send(&mut self.unit).unwrap();
+            self.unit_step();
         }
         self.console.tick(self.t_us);
     }
@@ -132,9 +236,18 @@ impl Bench {
     pub fn console_stalled(&mut self, ms: u64) {
         for _ in 0..ms {
             self.t_us += 1000;
-            self.port.receive(&mut self.unit).unwrap();
-            self.unit.advance(1000);
-            self.port.send(&mut self.unit).unwrap();
+            self.unit_step();
+        }
+    }
+
+    /// The unit's millisecond: what came, its step, what it says.
+    fn unit_step(&mut self) {
+        let bytes = self.port.receive();
+        self.unit.receive(&bytes);
+        self.unit.advance(1000);
+        let out = self.unit.take_output();
+        if !out.is_empty() {
+            self.port.send(&out);
         }
     }
 

@@ -194,16 +194,15 @@ power_on = "near"
 fn calibration_text() -> &'static str {
     static TEXT: OnceLock<String> = OnceLock::new();
     TEXT.get_or_init(|| {
-        let path = std::env::temp_dir().join(format!("dissector-fuzz-{}.toml", std::process::id()));
-        let out = std::process::Command::new(env!("CARGO_BIN_EXE_dissector-console"))
-            .args(["calibrate", "--sim", "--seed", "3", "--out"])
-            .arg(&path)
-            .output()
-            .unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        let t = std::fs::read_to_string(&path).unwrap();
-        let _ = std::fs::remove_file(&path);
-        t
+        let path = crate::support::shared_file("fuzz-calibration.toml", |path| {
+            let out = std::process::Command::new(env!("CARGO_BIN_EXE_dissector-console"))
+                .args(["calibrate", "--sim", "--seed", "3", "--out"])
+                .arg(path)
+                .output()
+                .unwrap();
+            assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        });
+        std::fs::read_to_string(&path).unwrap()
     })
 }
 
@@ -211,16 +210,15 @@ fn calibration_text() -> &'static str {
 fn recording() -> &'static [u8] {
     static BYTES: OnceLock<Vec<u8>> = OnceLock::new();
     BYTES.get_or_init(|| {
-        let path = std::env::temp_dir().join(format!("dissector-fuzz-{}.mcap", std::process::id()));
-        let out = std::process::Command::new(env!("CARGO_BIN_EXE_dissector-console"))
-            .args(["demo", "--headless", "--seconds", "0.3", "--record"])
-            .arg(&path)
-            .output()
-            .unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        let b = std::fs::read(&path).unwrap();
-        let _ = std::fs::remove_file(&path);
-        b
+        let path = crate::support::shared_file("fuzz-session.mcap", |path| {
+            let out = std::process::Command::new(env!("CARGO_BIN_EXE_dissector-console"))
+                .args(["demo", "--headless", "--seconds", "0.3", "--record"])
+                .arg(path)
+                .output()
+                .unwrap();
+            assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        });
+        std::fs::read(&path).unwrap()
     })
 }
 

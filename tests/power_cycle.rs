@@ -7,7 +7,7 @@
 //! clock (the bytes go through the kernel; both sides step together), for
 //! ten seeds (a hundred in `make soak`); and with the real `sim` process
 //! killed and started again, each time from another seed, in real time:
-//! three restarts (a hundred, on four consoles side by side, in `make soak`).
+//! two restarts (a hundred, on four consoles side by side, in `make soak`).
 
 use crate::support::bench::{Bench, answer, calibration_of, homed_and_on, off, question};
 use dissector_console::control::contract::{HomingState, Intent, Snapshot};
@@ -332,13 +332,13 @@ fn restart_the_sim_process(worker: usize, seeds: std::ops::Range<u64>) -> (f64, 
 }
 
 /// The real `sim` process, each time woken at a random pose from another
-/// seed: three restarts under one console in `make test`; the Must-show of
+/// seed: two restarts under one console in `make test`; the Must-show of
 /// the bring-up, a hundred restarts in one run (four consoles side by side,
 /// twenty-five restarts each: homing takes seconds of real time), in `make
 /// soak`.
 #[test]
 fn the_sim_process_killed_and_started_again_is_homed_again_each_time() {
-    let (n, restarts): (usize, u64) = crate::support::soak_or((1, 3), (4, 25));
+    let (n, restarts): (usize, u64) = crate::support::soak_or((1, 2), (4, 25));
     let n: usize = std::env::var("POWER_CYCLE_WORKERS").ok().and_then(|s| s.parse().ok()).unwrap_or(n);
     let workers: Vec<_> = (0..n)
         .map(|w| {

@@ -28,19 +28,19 @@ fn dir() -> PathBuf {
     d
 }
 
-/// One recorded session of 8 s, shared by the tests.
+/// One recorded session of 8 s, shared by the tests (and by their
+/// processes: `support::shared_file`).
 fn recording() -> &'static Path {
     static REC: OnceLock<PathBuf> = OnceLock::new();
     REC.get_or_init(|| {
-        let rec = dir().join("session.mcap");
-        let _ = std::fs::remove_file(&rec);
-        let out = Command::new(bin())
-            .args(["demo", "--headless", "--seconds", "8", "--record"])
-            .arg(&rec)
-            .output()
-            .unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        rec
+        crate::support::shared_file("validate-session.mcap", |rec| {
+            let out = Command::new(bin())
+                .args(["demo", "--headless", "--seconds", "8", "--record"])
+                .arg(rec)
+                .output()
+                .unwrap();
+            assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        })
     })
 }
 

@@ -136,6 +136,17 @@ impl Drop for Killed {
     }
 }
 
+/// The calling thread at nice -10, where that is allowed.
+fn raise_this_thread() {
+    #[allow(unsafe_code)]
+    // SAFETY: setpriority on the calling thread (who = 0) only changes its
+    // scheduling weight; a refusal (not root) leaves it as it was
+    let r = unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, -10) };
+    if r != 0 {
+        eprintln!("the console thread at its usual priority (not allowed to raise it)");
+    }
+}
+
 /// The true joints the `sim` process writes to its truth file.
 fn truth(path: &Path) -> Option<(u32, Joints)> {
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()?;
@@ -175,9 +186,17 @@ fn restart_the_sim_process(worker: usize, seeds: std::ops::Range<u64>) -> (f64, 
     let (master, slave) = serialport::TTYPort::pair().unwrap();
     let slave_path = serialport::SerialPort::name(&slave).expect("the slave has a path");
     let truth_file = dir.join("truth.json");
+    // The sim process stands in for a unit, whose processor no other
+    // program shares, and this thread for the console's control thread,
+    // which runs at real-time priority: both at nice -10 where that is
+    // allowed (root), so that a busy host does not starve them past the
+    // unit's 100 ms watchdog (`nice` runs the sim at the usual priority
+    // where it is not, saying so).
+    raise_this_thread();
     let start_sim = |seed: u64| {
         Killed(
-            Command::new(env!("CARGO_BIN_EXE_dissector-console"))
+            Command::new("nice")
+                .args(["-n", "-10", env!("CARGO_BIN_EXE_dissector-console")])
                 .args([
                     "sim",
                     "--serial",

@@ -582,6 +582,10 @@ fn the_joint_plots_draw_one_sample_a_constant_and_values_a_rounding_error_apart(
             .with_size(egui::vec2(400.0, 400.0))
             .build_ui(move |ui| dissector_console::ui::plots::plots(ui, &s));
         h.run_steps(3);
-        assert!(h.query_all_by_label("Proximal joints").next().is_some(), "{} samples drawn", history.len());
+        assert!(
+            h.query_all_by_label("Proximal joints").next().is_some(),
+            "{} samples drawn",
+            history.len()
+        );
     }
 }

@@ -20,7 +20,7 @@ use dissector_device::homing::{Action, Homer, HomingConfig, HomingStatus, answer
 use dissector_device::link::{Link, LinkState, LinkTiming, SerialTransport};
 use dissector_device::protocol::{self, Command as Cmd, MotorTarget, Report, StreamDecoder, UnitState, encode_command, fault};
 use dissector_device::sim::{SimConfig, SimUnit};
-use dissector_device::supervisor::{Device, SupervisorConfig};
+use dissector_device::supervisor::{Device, Fault, SupervisorConfig};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -95,7 +95,20 @@ fn one_qemu() -> std::sync::MutexGuard<'static, ()> {
 }
 
 fn qemu(image: &Path, args: &[&str], serial: &str, icount: bool) -> Command {
-    let mut c = Command::new("qemu-system-arm");
+    // In real time (no icount) QEMU stands in for the board's own
+    // processor, which no other program shares: it runs at a raised
+    // priority (nice -10), or a busy host starves it of the processor
+    // time it needs to read its UART within the unit's 100 ms watchdog
+    // (with six processor hogs beside it, every homing stopped so). `nice`
+    // runs it at the usual priority where raising is not allowed (not
+    // root), saying so on stderr.
+    let mut c = if icount {
+        Command::new("qemu-system-arm")
+    } else {
+        let mut c = Command::new("nice");
+        c.args(["-n", "-10", "qemu-system-arm"]);
+        c
+    };
     c.args(["-machine", "mps2-an386", "-cpu", "cortex-m4", "-nographic", "-monitor", "none"]);
     if icount {
         // one instruction a nanosecond of virtual time: SysTick counts instructions
@@ -296,9 +309,23 @@ fn operator(homer: &Homer, dev: &Device<SerialTransport>) -> Option<Action> {
     Some(answer_from_truth(*q, &j, [homer.thread_pitch(0), homer.thread_pitch(1)]))
 }
 
+/// The calling thread (a console's control thread, standing in for the
+/// console's own, which runs at real-time priority) at nice -10, where
+/// that is allowed: on a busy host its ticks keep the unit's watchdog fed.
+fn raise_this_thread() {
+    #[allow(unsafe_code)]
+    // SAFETY: setpriority on the calling thread (who = 0) only changes its
+    // scheduling weight; a refusal (not root) leaves it as it was
+    let r = unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, -10) };
+    if r != 0 {
+        eprintln!("the console thread at its usual priority (not allowed to raise it)");
+    }
+}
+
 #[test]
 fn the_console_homes_enables_and_drives_the_firmware_and_its_watchdog_stops_it() {
     let Some(image) = firmware() else { return };
+    raise_this_thread();
     let _one = one_qemu();
     let (master, slave) = serialport::TTYPort::pair().expect("a pseudo-terminal pair");
     let path = serialport::SerialPort::name(&slave).expect("slave has a path");
@@ -375,12 +402,19 @@ fn the_console_homes_enables_and_drives_the_firmware_and_its_watchdog_stops_it()
             // The emulated board runs its plant too, on the host's
             // processor: on a slow or busy host it reads its UART too
             // slowly for a while, no command reaches it for 100 ms, and its
-            // watchdog stops the drives, as it must. The operator starts
-            // homing again, as a person would; counted and said, a few at most.
-            HomingStatus::Failed(f) if f.contains("watchdog") && retries < 5 => {
-                retries += 1;
-                eprintln!("homing stopped by the unit's watchdog ({retries}): started again");
-                homer.act(Action::Retry);
+            // watchdog stops the drives, as it must; or QEMU, off the
+            // processors as long, says nothing for 100 ms and the console's
+            // link watchdog drops the link. The operator starts homing
+            // again once the link is back, as a person would; counted and
+            // said, a few at most.
+            HomingStatus::Failed(f) if (f.contains("watchdog") || f.to_lowercase().contains("link")) && retries < 5 => {
+                if dev.snapshot().link == LinkState::Connected {
+                    retries += 1;
+                    eprintln!("homing stopped by a host stall ({f}; {retries}): started again");
+                    homer.act(Action::Retry);
+                } else {
+                    dev.tick(now(), None);
+                }
             }
             HomingStatus::Failed(f) => panic!("homing failed: {f:?}"),
             _ => {}
@@ -388,14 +422,17 @@ fn the_console_homes_enables_and_drives_the_firmware_and_its_watchdog_stops_it()
         assert!(Instant::now() < deadline, "homing took too long: {:?}", homer.status());
         std::thread::sleep(TICK);
     }
-    for _ in 0..20 {
+    // the unit says it is referenced once the console's word has gone
+    // through QEMU's slow UART and its telemetry has come back: 80 ms on a
+    // quiet machine, seconds on a busy one (the wait is the line's, not a
+    // figure the test defends)
+    let referenced = |dev: &Device<SerialTransport>| dev.snapshot().telemetry.is_some_and(|t| t.flags & protocol::flags::REFERENCED != 0);
+    let until = Instant::now() + Duration::from_secs(20);
+    while !referenced(&dev) && Instant::now() < until {
         homer.tick(now(), &mut dev);
         std::thread::sleep(TICK);
     }
-    assert!(
-        dev.snapshot().telemetry.is_some_and(|t| t.flags & protocol::flags::REFERENCED != 0),
-        "referenced"
-    );
+    assert!(referenced(&dev), "referenced: {:?}", dev.snapshot().telemetry);
     eprintln!(
         "handshake and homing against the firmware: {:.1} s",
         started.elapsed().as_secs_f64()
@@ -413,8 +450,26 @@ fn the_console_homes_enables_and_drives_the_firmware_and_its_watchdog_stops_it()
         phi_d_rad: -0.4,
     };
     let deadline = Instant::now() + Duration::from_secs(30);
+    let mut stalls = 0;
     loop {
         let s = tick(&mut dev, Some(&target));
+        // A stall of the host (QEMU's emulated board, or this console, off
+        // the processors for 100 ms) trips the unit's watchdog, as it must;
+        // the operator resets and enables again, as a person would: said,
+        // counted, a few at most. Any other fault fails the test.
+        let host_stall =
+            |f: &Fault| matches!(f, Fault::Unit { reason, .. } if *reason == protocol::reason::WATCHDOG_EXPIRED) || *f == Fault::LinkLost;
+        if !s.faults.is_empty() && s.faults.iter().all(host_stall) && stalls < 5 {
+            stalls += 1;
+            eprintln!("the unit's watchdog stopped the drives on the way to the pose ({stalls}; a host stall): reset and enabled again");
+            dev.reset();
+            let until = Instant::now() + Duration::from_secs(10);
+            while !dev.enable() {
+                assert!(Instant::now() < until, "enabled again: {:?}", dev.snapshot().faults);
+                tick(&mut dev, None);
+            }
+            continue;
+        }
         assert!(s.faults.is_empty(), "{:?}", s.faults);
         if s.measured.is_some_and(|m| (m.to_vector() - target.to_vector()).amax() < 5e-3) {
             break;

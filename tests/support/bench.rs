@@ -34,7 +34,12 @@ const DELIVERY_WAIT: Duration = Duration::from_secs(5);
 
 /// Reads what `read` gives into `buf` until `*got` reaches `expected` (or
 /// the wait runs out).
-fn read_until(expected: u64, got: &mut u64, buf: &mut Vec<u8>, mut read: impl FnMut(&mut Vec<u8>) -> Result<(), LinkError>) -> Result<(), LinkError> {
+fn read_until(
+    expected: u64,
+    got: &mut u64,
+    buf: &mut Vec<u8>,
+    mut read: impl FnMut(&mut Vec<u8>) -> Result<(), LinkError>,
+) -> Result<(), LinkError> {
     let deadline = Instant::now() + DELIVERY_WAIT;
     loop {
         let before = buf.len();

@@ -59,7 +59,11 @@ fn range_of(values: impl IntoIterator<Item = f64>, least: f64) -> [f64; 2] {
 #[must_use]
 pub fn plot_window(points: impl IntoIterator<Item = [f64; 2]>, window_s: f64, min_span: f64) -> PlotWindow {
     let points: Vec<[f64; 2]> = points.into_iter().collect();
-    let t_max = points.iter().map(|p| p[0]).filter(|t| t.is_finite()).fold(f64::NEG_INFINITY, f64::max);
+    let t_max = points
+        .iter()
+        .map(|p| p[0])
+        .filter(|t| t.is_finite())
+        .fold(f64::NEG_INFINITY, f64::max);
     let x = if t_max.is_finite() {
         let [a, b] = span_of_at_least(t_max - window_s, t_max, window_s);
         // the newest sample at the right edge
@@ -97,10 +101,7 @@ impl PlotWindow {
 /// The joint plot's points of joint `i`: commanded and measured.
 fn joint_points(history: &[HistorySample], i: usize) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {
     let cmd = history.iter().map(|(t, c, _)| [*t, c.to_vector()[i]]).collect();
-    let meas = history
-        .iter()
-        .filter_map(|(t, _, m)| m.map(|m| [*t, m.to_vector()[i]]))
-        .collect();
+    let meas = history.iter().filter_map(|(t, _, m)| m.map(|m| [*t, m.to_vector()[i]])).collect();
     (cmd, meas)
 }
 

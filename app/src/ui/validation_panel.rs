@@ -186,11 +186,7 @@ fn error_plot(ui: &mut egui::Ui, v: &Validation) {
     let t0 = v.samples.first().map_or(0.0, |s| s.0);
     // bounds set, not fitted by egui_plot: one sample or errors a rounding
     // error apart would give it bounds of no width (ui/plots.rs)
-    let window = crate::ui::plots::fitted(
-        v.samples.iter().map(|s| [s.0 - t0, s.3]).chain([[0.0, 0.0]]),
-        1.0,
-        0.1,
-    );
+    let window = crate::ui::plots::fitted(v.samples.iter().map(|s| [s.0 - t0, s.3]).chain([[0.0, 0.0]]), 1.0, 0.1);
     Plot::new("validation errors")
         .height(200.0)
         .x_axis_label("session time s")

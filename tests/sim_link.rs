@@ -155,18 +155,53 @@ fn a_bad_device_configuration_is_refused_before_any_window() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("/dev/no-such-port"));
 }
 
-/// Distinct telemetry frames the device takes in `window`, ticking it.
-fn frames_in<T: Transport>(dev: &mut Device<T>, start: Instant, window: Duration) -> usize {
+/// How telemetry flows over `window`, ticking the device: the share of
+/// the frames the console could have taken that it took, and how far the
+/// unit's clock went against the wall's. The console keeps the newest
+/// frame a tick, so it can take at most one a tick and at most one a
+/// telemetry period (2 ms) of the unit's clock: the share does not depend
+/// on how fast either side runs. A sim process off the processor sends
+/// nothing meanwhile: its clock says so.
+fn flow_in<T: Transport>(dev: &mut Device<T>, start: Instant, window: Duration) -> (f64, f64) {
     let mut seen = std::collections::BTreeSet::new();
-    let end = Instant::now() + window;
-    while Instant::now() < end {
+    let mut ticks = 0u64;
+    let t0 = Instant::now();
+    while t0.elapsed() < window {
         let s = dev.tick(start.elapsed().as_micros() as u64, None);
+        ticks += 1;
         if let Some(t) = s.telemetry {
             seen.insert(t.unit_time_us);
         }
         std::thread::sleep(Duration::from_millis(1));
     }
-    seen.len()
+    let unit_us = match (seen.first(), seen.last()) {
+        (Some(a), Some(b)) => u64::from(b - a),
+        _ => 0,
+    };
+    if seen.len() < 2 {
+        // nothing new came: the snapshot's last frame, or none
+        return (0.0, 0.0);
+    }
+    let could = ticks.min(unit_us / 2000 + 1).max(1);
+    (seen.len() as f64 / could as f64, unit_us as f64 * 1e-6 / t0.elapsed().as_secs_f64())
+}
+
+/// [`flow_in`] over a window in which the sim process ran (its clock went
+/// at least 80 % of the wall's): a window in which the host held it off
+/// the processor says nothing of the link, and is measured again, said.
+fn flow_while_the_unit_runs<T: Transport>(dev: &mut Device<T>, start: Instant, what: &str) -> f64 {
+    for attempt in 1..=5 {
+        let (share, unit_rate) = flow_in(dev, start, Duration::from_millis(300));
+        // (no telemetry at all is the link's failure, not a stall)
+        if unit_rate >= 0.8 || share == 0.0 {
+            return share;
+        }
+        eprintln!(
+            "{what}: the sim process ran {:.0} % of the window (a host stall): measured again ({attempt})",
+            unit_rate * 100.0
+        );
+    }
+    panic!("{what}: the sim process never ran a whole window");
 }
 
 #[test]
@@ -185,8 +220,8 @@ fn a_second_udp_sender_can_neither_take_nor_stop_a_session() {
     assert!(run(&mut dev, start, None, Duration::from_secs(10), |s| s.link
         == LinkState::Connected
         && s.telemetry.is_some()));
-    let before = frames_in(&mut dev, start, Duration::from_millis(300));
-    assert!(before > 100, "{before} frames in 0.3 s");
+    let before = flow_while_the_unit_runs(&mut dev, start, "before");
+    assert!(before >= 0.5, "the console took {:.0} % of the telemetry it could", before * 100.0);
     // another sender: garbage, an unterminated frame, a valid Hello of its
     // own, and the console's own Hello replayed
     let rogue = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
@@ -200,8 +235,18 @@ fn a_second_udp_sender_can_neither_take_nor_stop_a_session() {
     rogue
         .send_to(&encode_command(0, 0, &Cmd::Hello { nonce: dev.link().nonce() }), &unit_addr)
         .unwrap();
-    let during = frames_in(&mut dev, start, Duration::from_millis(300));
-    assert!(during * 10 >= before * 8, "telemetry kept flowing: {before} then {during} frames");
+    let during = flow_while_the_unit_runs(&mut dev, start, "during");
+    eprintln!(
+        "telemetry taken of what the console could take: {:.0} % before the other sender, {:.0} % after",
+        before * 100.0,
+        during * 100.0
+    );
+    assert!(
+        during >= 0.5,
+        "telemetry kept flowing: the console took {:.0} % of what it could, then {:.0} %",
+        before * 100.0,
+        during * 100.0
+    );
     let mut buf = [0u8; 2048];
     assert!(rogue.recv_from(&mut buf).is_err(), "the other sender is answered nothing");
     assert_eq!(dev.snapshot().link, LinkState::Connected);

@@ -12,7 +12,7 @@
 //!   `crate::`, so the edge is visible here),
 //! - a file over 700 lines without a comment saying why.
 //!
-//! `cargo test -p dissector-console --test architecture -- --nocapture`
+//! `make imports` (`cargo test -p dissector-console --test it -- --nocapture architecture::`)
 //! prints the folder graph. ARCHITECTURE.md states the same rules.
 
 use std::collections::{BTreeMap, BTreeSet};

@@ -36,7 +36,7 @@ fn the_control_thread_takes_almost_no_page_faults_once_running() {
 /// purging (freed memory given back after 10 ms) the loop takes page
 /// faults again and again. How many depends on the clock (the purge delay
 /// against the loop's allocations), so this is a measurement that prints
-/// its figures (`cargo test -p dissector-console --test control_loop --
+/// its figures (`cargo test -p dissector-console --test it control_loop:: --
 /// --ignored --nocapture`), not a check: on an AMD EPYC debug run, over the
 /// whole run with homing, 52-54 kept against 200-240 purging.
 #[cfg(target_os = "linux")]

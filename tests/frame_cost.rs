@@ -3,7 +3,7 @@
 //! offscreen through egui_wgpu at 1280x800, with what egui hands the GPU.
 //!
 //! A benchmark, not a check (ignored):
-//! `cargo test --release -p dissector-console --test frame_cost -- --ignored --nocapture --test-threads 1`
+//! `cargo test --release -p dissector-console --test it -- --ignored --nocapture --test-threads 1 frame_cost::`
 
 use dissector_console::control::controller::{ControlConfig, Controller};
 use dissector_console::control::stepped::{SteppedControl, tick_until_homed};

@@ -24,8 +24,9 @@ test: deps
 # then the protocol decoder's million frames and the hostile inputs.
 FUZZ_CASES ?= 20000
 soak: deps
-	SOAK=1 FUZZ_CASES=$(FUZZ_CASES) cargo test --release --locked -p dissector-console --test it -- --nocapture power_cycle:: fuzz:: hostile::
-	cargo test --release --locked -p dissector-device --test it -- --nocapture protocol_fuzz::
+	SOAK=1 FUZZ_CASES=$(FUZZ_CASES) cargo nextest run --release --locked -p dissector-console --test it \
+	  --success-output immediate -E 'test(/^power_cycle::/) | test(/^fuzz::/) | test(/^hostile::/)'
+	cargo nextest run --release --locked -p dissector-device --test it --success-output immediate -E 'test(/^protocol_fuzz::/)'
 
 # The unit's firmware, both targets (firmware/, its own workspace, built for
 # thumbv7em-none-eabihf): the QEMU mps2-an386 image and the STM32G474 board;
@@ -57,4 +58,4 @@ imports:
 
 # The fuzz suite at length (part of `make soak`).
 fuzz: deps
-	FUZZ_CASES=$(FUZZ_CASES) cargo test --release --locked -p dissector-console --test it -- --nocapture fuzz::
+	FUZZ_CASES=$(FUZZ_CASES) cargo nextest run --release --locked -p dissector-console --test it --success-output immediate -E 'test(/^fuzz::/)'

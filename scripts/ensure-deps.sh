@@ -35,6 +35,13 @@ if ! command -v cargo >/dev/null 2>&1; then
   exit 1
 fi
 
+# The tests run under cargo-nextest (scripts/test.sh): machines of this
+# kind ship it; elsewhere it is built from crates.io once (a few minutes).
+if ! cargo nextest --version >/dev/null 2>&1; then
+  echo "ensure-deps: installing cargo-nextest"
+  cargo install --locked cargo-nextest
+fi
+
 # The firmware (firmware/) builds for the Cortex-M4: the standard library of
 # that target comes with rustup.
 if command -v rustup >/dev/null 2>&1 && ! rustup target list --installed | grep -qx thumbv7em-none-eabihf; then

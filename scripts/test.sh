@@ -1,16 +1,17 @@
 #!/usr/bin/env bash
 # `make test`: every test of the workspace, never stopping at the first
-# failure. Under cargo-nextest when the machine has it (each test a process
-# of its own, both processors kept busy across the test binaries: the
-# profile is .config/nextest.toml), else under cargo test.
+# failure, under cargo-nextest (each test a process of its own, both
+# processors kept busy across the test binaries: the profile is
+# .config/nextest.toml).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export REQUIRE_QEMU=1
 # The unit's firmware image for the QEMU tests (device/tests/firmware.rs
 # builds it if it is not, but then inside a test, its time a test's)
 (cd firmware && cargo build --release --locked -q -p dissector-unit-qemu)
-if cargo nextest --version >/dev/null 2>&1; then
-  exec cargo nextest run --workspace --all-targets --locked "$@"
-fi
-echo "test: cargo-nextest not found; running cargo test" >&2
-exec cargo test --workspace --all-targets --locked --no-fail-fast "$@"
+# The integration binaries (`it`) assume what nextest gives: each test a
+# process of its own (run all of the console's `it` tests in one `cargo
+# test` process and the hostile-input tests fail: a defect left open, see
+# ARCHITECTURE.md, Cross-cutting). scripts/ensure-deps.sh installs nextest
+# where the machine lacks it.
+exec cargo nextest run --workspace --all-targets --locked "$@"

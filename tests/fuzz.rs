@@ -190,18 +190,24 @@ seed = 7
 power_on = "near"
 "#;
 
+/// A file the console's `args` write to the path that follows them, made
+/// once for every test process (`support::shared_file`).
+fn written_by_the_console(name: &str, args: &[&str]) -> std::path::PathBuf {
+    crate::support::shared_file(name, |path| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_dissector-console"))
+            .args(args)
+            .arg(path)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    })
+}
+
 /// A calibration file the wizard wrote (once per run).
 fn calibration_text() -> &'static str {
     static TEXT: OnceLock<String> = OnceLock::new();
     TEXT.get_or_init(|| {
-        let path = crate::support::shared_file("fuzz-calibration.toml", |path| {
-            let out = std::process::Command::new(env!("CARGO_BIN_EXE_dissector-console"))
-                .args(["calibrate", "--sim", "--seed", "3", "--out"])
-                .arg(path)
-                .output()
-                .unwrap();
-            assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        });
+        let path = written_by_the_console("fuzz-calibration.toml", &["calibrate", "--sim", "--seed", "3", "--out"]);
         std::fs::read_to_string(&path).unwrap()
     })
 }
@@ -210,14 +216,7 @@ fn calibration_text() -> &'static str {
 fn recording() -> &'static [u8] {
     static BYTES: OnceLock<Vec<u8>> = OnceLock::new();
     BYTES.get_or_init(|| {
-        let path = crate::support::shared_file("fuzz-session.mcap", |path| {
-            let out = std::process::Command::new(env!("CARGO_BIN_EXE_dissector-console"))
-                .args(["demo", "--headless", "--seconds", "0.3", "--record"])
-                .arg(path)
-                .output()
-                .unwrap();
-            assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        });
+        let path = written_by_the_console("fuzz-session.mcap", &["demo", "--headless", "--seconds", "0.3", "--record"]);
         std::fs::read(&path).unwrap()
     })
 }

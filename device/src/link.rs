@@ -131,17 +131,7 @@ impl SerialTransport {
     /// Writes what the line's buffer takes of `bytes` now (how much, in
     /// bytes); the rest is kept.
     fn write_some(&mut self, bytes: &[u8]) -> Result<usize, LinkError> {
-        let mut done = 0;
-        while done < bytes.len() {
-            match self.port.write(&bytes[done..]) {
-                Ok(0) => break,
-                Ok(n) => done += n,
-                Err(e) if e.kind() == ErrorKind::Interrupted => {}
-                // The line's buffer is full (a slow line, or nobody reading)
-                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => break,
-                Err(e) => return Err(e.into()),
-            }
-        }
+        let done = write_available(&mut self.port, bytes)?;
         self.rest = bytes[done..].to_vec();
         Ok(done)
     }
@@ -188,6 +178,26 @@ pub fn read_available(r: &mut impl Read, buf: &mut Vec<u8>) -> Result<(), LinkEr
             Err(e) => return Err(e.into()),
         }
     }
+}
+
+/// Writes what `w` takes of `bytes` now, without waiting: how much.
+///
+/// # Errors
+/// [`LinkError`] when the line failed (a full line is not an error: it
+/// takes less).
+pub fn write_available(w: &mut impl Write, bytes: &[u8]) -> Result<usize, LinkError> {
+    let mut done = 0;
+    while done < bytes.len() {
+        match w.write(&bytes[done..]) {
+            Ok(0) => break,
+            Ok(n) => done += n,
+            Err(e) if e.kind() == ErrorKind::Interrupted => {}
+            // The line's buffer is full (a slow line, or nobody reading)
+            Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => break,
+            Err(e) => return Err(e.into()),
+        }
+    }
+    Ok(done)
 }
 
 /// UDP: one wire frame a datagram, to the unit's address.

@@ -17,10 +17,9 @@ use dissector_console::unit::calibrations::CalibrationSource;
 use dissector_core::calibration::CalibrationFile;
 use dissector_core::{Joints, Robot};
 use dissector_device::homing::{Action, HomingStatus, Question, answer_from_truth};
-use dissector_device::link::{Link, LinkError, LinkTiming, SerialTransport, Transport, read_available};
+use dissector_device::link::{Link, LinkError, LinkTiming, SerialTransport, Transport, read_available, write_available};
 use dissector_device::sim::SimUnit;
 use dissector_device::supervisor::{Device, SupervisorConfig};
-use std::io::{ErrorKind, Write};
 use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -101,16 +100,7 @@ impl LockstepUnitPort {
     /// Writes `bytes`; what the line does not take is lost, as on a real
     /// line (and not waited for).
     fn send(&mut self, bytes: &[u8]) {
-        let mut done = 0;
-        while done < bytes.len() {
-            match self.port.write(&bytes[done..]) {
-                Ok(0) => break,
-                Ok(n) => done += n,
-                Err(e) if e.kind() == ErrorKind::Interrupted => {}
-                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => break,
-                Err(e) => panic!("the unit's end of the line: {e}"),
-            }
-        }
+        let done = write_available(&mut self.port, bytes).expect("the unit's end of the line writes");
         self.sent_by_unit.fetch_add(done as u64, Ordering::SeqCst);
     }
 }
